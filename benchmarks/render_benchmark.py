@@ -1,0 +1,113 @@
+"""Rendered env steps/s for every env: our TorchRL pipeline vs a raw loop vs the default path.
+
+Three numbers per env, measured in the same run, one process, random uniform actions:
+
+* ``torchrl_env``: ``make_env(env_id)`` stepped through TorchRL (``env.rand_step`` loop,
+  resets included): physics + ``MujocoRender`` + ``CatFrames`` + StepCounter + TensorDict work.
+* ``raw_loop``: the same back-end physics step + a persistent ``mujoco.Renderer`` with the
+  same flags (shadows/reflections/skybox off), numpy only: the ceiling of what we can reach.
+* ``default_render``: the same physics with the stock render path: dm_control's
+  ``physics.render`` for the DMC envs, a ``mujoco.Renderer`` with the model's default flags
+  (shadows, reflections, skybox on) for the gymnasium / Reacher envs.
+
+Usage: ``python benchmarks/render_benchmark.py [--steps 300] [--out benchmarks/results/render.json]``
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import torchrl_diffil  # noqa: F401  (sets MUJOCO_GL=egl before mujoco is imported)
+import mujoco
+import numpy as np
+import torch
+
+from torchrl_diffil.envs import ENV_SPECS, make_backend, make_env
+from torchrl_diffil.envs.backends import DMCBackend
+
+
+def _raw_loop(env_id: str, steps: int, flags_off: bool) -> float:
+    backend = make_backend(env_id)
+    size = ENV_SPECS[env_id].image_size
+    rng = np.random.default_rng(0)
+    backend.reset(0)
+    if not flags_off and isinstance(backend, DMCBackend):
+        physics = backend._physics
+        render = lambda: physics.render(size, size, camera_id=0)  # noqa: E731
+    else:
+        renderer = mujoco.Renderer(backend.model, size, size)
+        if flags_off:
+            for f in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
+                renderer.scene.flags[f] = False
+        cam = backend.camera.make(backend.model)
+
+        def render():
+            renderer.update_scene(backend.data, camera=cam)
+            return renderer.render()
+
+    render()
+    t0 = time.perf_counter()
+    for i in range(steps):
+        a = rng.uniform(backend.action_low, backend.action_high)
+        try:
+            _, _, term = backend.step(a)
+        except Exception:
+            term = True
+        if term or (i + 1) % ENV_SPECS[env_id].random_episode_length == 0:
+            backend.reset(i)
+        render()
+    return steps / (time.perf_counter() - t0)
+
+
+def _torchrl_env(env_id: str, steps: int) -> float:
+    env = make_env(env_id, seed=0, episode="random")
+    td = env.reset()
+    td = env.rand_step(td)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        td = env.rand_step(td)
+        td = env.step_mdp(td)
+        if td["done"].any():
+            td = env.reset()
+    rate = steps / (time.perf_counter() - t0)
+    env.close()
+    return rate
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--default-steps", type=int, default=100)
+    p.add_argument("--out", default="benchmarks/results/render.json")
+    p.add_argument("--envs", nargs="*", default=list(ENV_SPECS))
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    rows = {}
+    print(f"{'env':8s} {'px':>3s} {'torchrl env':>12s} {'raw loop':>9s} {'ratio':>6s} {'default':>8s}  (steps/s)")
+    for env_id in a.envs:
+        r = {
+            "image_size": ENV_SPECS[env_id].image_size,
+            "torchrl_env": _torchrl_env(env_id, a.steps),
+            "raw_loop": _raw_loop(env_id, a.steps, flags_off=True),
+            "default_render": _raw_loop(env_id, a.default_steps, flags_off=False),
+        }
+        r["ratio_to_raw"] = r["torchrl_env"] / r["raw_loop"]
+        rows[env_id] = r
+        print(f"{env_id:8s} {r['image_size']:3d} {r['torchrl_env']:12.0f} {r['raw_loop']:9.0f} "
+              f"{r['ratio_to_raw']:6.2f} {r['default_render']:8.0f}", flush=True)
+    out = {
+        "machine": {"processor": platform.processor() or platform.machine(), "cpus": torch.get_num_threads(),
+                    "platform": platform.platform(), "torch": torch.__version__, "mujoco": mujoco.__version__},
+        "steps": a.steps, "target_ratio": 0.8, "envs": rows,
+        "min_ratio": min(r["ratio_to_raw"] for r in rows.values()),
+    }
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(out, indent=2))
+    print(f"written {a.out}")
+
+
+if __name__ == "__main__":
+    main()

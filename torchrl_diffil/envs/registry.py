@@ -1,0 +1,117 @@
+"""``make_env``: the paper's ten pixel environments as composed TorchRL envs.
+
+Camera choices (the paper is silent; chosen so the agent is clearly visible at the table's
+resolution for a whole episode, checked in ``docs/gallery.png``):
+
+* ``ip`` / ``idp``: side view centred on the pole (1.6 / 2.4 m wide), poles rendered 0.07 m
+  thick; the headlight is raised (gymnasium's models are nearly black without shadows).
+* ``re2`` / ``re3``: our own top-down camera over the 0.5 m arena, the target a red ball.
+* ``pend``: side view of the 1 m circle the pole sweeps; the pole is thickened for rendering
+  only (visual radius 0.045 m instead of 0.02: a 0.02 m pole is under one pixel at 32 px).
+* ``cs``: side view, 3.8 m wide; pole thickened for rendering (0.08 m).
+* ``acrobot``: side view of the 4 m circle both links sweep; links thickened (0.09 m).
+* ``cheetah`` / ``walker`` / ``hopper``: a *fixed* distant side camera (it never tracks the
+  agent, so forward progress is visible as motion across the frame), covering the distance
+  an expert covers in a 200-step episode (10 / 12 / 6.5 m); limbs rendered 0.1 m thick.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must precede any mujoco/dm_control import
+
+from torchrl.envs import Compose, StepCounter, TransformedEnv  # noqa: E402
+
+from ..transforms.pixels import SEQ_LEN, MujocoRender, frame_sequence  # noqa: E402
+from .backends import Camera, DMCBackend, GymBackend, ReacherBackend  # noqa: E402
+from .core import MujocoTaskEnv  # noqa: E402
+from .specs import ENV_SPECS, check_env_id  # noqa: E402
+
+__all__ = ["make_env", "make_backend"]
+
+
+def _cheetah_speed(physics):
+    return physics.speed()
+
+
+def _walker_speed(physics):
+    return physics.horizontal_velocity()
+
+
+def _side(x, z, span, elevation=-8.0):
+    """A fixed side camera centred on (x, 0, z) whose horizontal field of view is ``span`` m."""
+    # mujoco's default fovy is 45 deg: the visible width at distance d is 2 d tan(22.5 deg).
+    return Camera(lookat=(x, 0.0, z), distance=span / 0.8284, azimuth=90.0, elevation=elevation)
+
+
+def _thick_body(radius):
+    """Render every capsule of the body (not the ground) with ``radius``: limbs read at 64 px."""
+    def radii(model):
+        import mujoco
+
+        return {model.geom(i).name: radius for i in range(model.ngeom)
+                if model.geom_type[i] == mujoco.mjtGeom.mjGEOM_CAPSULE}
+    return radii
+
+
+_BUILDERS = {
+    "ip": lambda: GymBackend("InvertedPendulum-v4", _side(0.0, 0.3, 1.6, -5.0), visual_radii={"cpole": 0.07}),
+    "idp": lambda: GymBackend("InvertedDoublePendulum-v4", _side(0.0, 0.55, 2.4, -5.0),
+                              visual_radii={"cpole": 0.07, "cpole2": 0.07}),
+    "re2": lambda: ReacherBackend(2),
+    "re3": lambda: ReacherBackend(3),
+    "pend": lambda: DMCBackend("pendulum", "swingup", _side(0.0, 0.6, 1.35, 0.0),
+                               visual_radii={"pole": 0.045}),
+    "cs": lambda: DMCBackend("cartpole", "swingup", _side(0.0, 1.0, 3.8, 0.0),
+                             visual_radii={"pole_1": 0.08}),
+    "acrobot": lambda: DMCBackend("acrobot", "swingup", _side(0.0, 2.0, 4.6, 0.0),
+                                  visual_radii={"upper_arm": 0.09, "lower_arm": 0.09}),
+    "cheetah": lambda: DMCBackend("cheetah", "run", _side(4.0, 0.6, 10.0), reward=_cheetah_speed,
+                                  visual_radii=_thick_body(0.1)),
+    "walker": lambda: DMCBackend("walker", "run", _side(5.0, 0.9, 12.0), reward=_walker_speed,
+                                 visual_radii=_thick_body(0.1)),
+    "hopper": lambda: DMCBackend("hopper", "hop", _side(2.5, 0.7, 6.5), reward=_cheetah_speed,
+                                 visual_radii=_thick_body(0.08)),
+}
+
+
+def make_backend(env_id: str):
+    """The physics back-end of ``env_id`` (no TorchRL wrapping)."""
+    return _BUILDERS[check_env_id(env_id)]()
+
+
+def make_env(env_id: str, *, from_pixels: bool = True, seed: int | None = None,
+             episode: str | int = "expert", image_size: int | None = None,
+             frame_stack: int = SEQ_LEN, device="cpu", **render_kwargs) -> TransformedEnv:
+    """Build one of the paper's environments as a TorchRL ``TransformedEnv``.
+
+    The pipeline is ``MujocoTaskEnv`` -> ``StepCounter(max_steps)`` -> (if ``from_pixels``)
+    ``MujocoRender`` -> ``UnsqueezeTransform`` + ``CatFrames`` (``pixels_seq``).
+
+    Args:
+        env_id: one of ``ENV_SPECS`` (``ip, idp, re2, re3, pend, cs, acrobot, cheetah,
+            walker, hopper``); an unknown id raises ``KeyError`` listing the valid ids.
+        from_pixels: add ``pixels`` (uint8 ``[3, H, W]``) and ``pixels_seq``
+            (``[frame_stack, 3, H, W]``).
+        seed: seed of the env's initial-state generator (``None``: leave it unseeded).
+        episode: ``"expert"`` / ``"learner"`` / ``"random"`` picks the table's episode
+            length; an int sets it directly.
+        image_size: override the table's image size.
+        frame_stack: sequence length ``L`` (4 in the paper).
+        render_kwargs: forwarded to :class:`~torchrl_diffil.transforms.MujocoRender`.
+
+    Keys: ``observation``, ``action``, ``step_count``, ``done``/``terminated``/``truncated``,
+    ``("next", "reward")`` = the true task reward (for evaluation only), ``pixels``,
+    ``pixels_seq``.
+    """
+    env_id = check_env_id(env_id)
+    spec = ENV_SPECS[env_id]
+    base = MujocoTaskEnv(make_backend(env_id), env_id=env_id, device=device)
+    transforms = [StepCounter(max_steps=spec.episode_length(episode))]
+    if from_pixels:
+        transforms.append(MujocoRender(image_size or spec.image_size, **render_kwargs))
+        transforms.append(frame_sequence(n=frame_stack))
+    env = TransformedEnv(base, Compose(*transforms))
+    if seed is not None:
+        env.set_seed(seed)
+    return env
