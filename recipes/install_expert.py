@@ -1,0 +1,73 @@
+"""Measure an expert against a random policy and install it under torchrl_diffil/experts/.
+
+    python recipes/install_expert.py --env cs --from runs/expert/cs      # a trained SAC expert
+    python recipes/install_expert.py --env pend --scripted               # the scripted swing-up
+
+Writes ``torchrl_diffil/experts/<env>.json`` (kind, training record, mean/std return of 10
+deterministic episodes next to a uniform random policy's, on the expert episode length) and,
+for SAC, copies the actor weights to ``<env>.pt``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import torchrl_diffil  # noqa: F401
+import torch
+
+from torchrl_diffil.data.experts import EXPERTS_DIR, PendulumSwingUp
+from torchrl_diffil.envs import ENV_SPECS, check_env_id, make_env
+from torchrl_diffil.trainers.common import evaluate_policy
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", required=True)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--from", dest="run_dir", help="output dir of recipes/train_expert.py")
+    src.add_argument("--scripted", action="store_true")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--seed", type=int, default=12345)
+    a = p.parse_args(argv)
+    env_id = check_env_id(a.env)
+    H = ENV_SPECS[env_id].expert_episode_length
+    EXPERTS_DIR.mkdir(parents=True, exist_ok=True)
+    if a.scripted:
+        from tensordict.nn import TensorDictModule
+
+        if env_id != "pend":
+            raise SystemExit(f"no scripted controller for {env_id!r} (only 'pend')")
+        ctrl = PendulumSwingUp()
+        policy = TensorDictModule(ctrl, in_keys=["observation"], out_keys=["action"])
+        record = {"kind": "scripted", "controller": "PendulumSwingUp", "controller_env": env_id,
+                  "params": {"kp": ctrl.kp, "kd": ctrl.kd, "threshold": ctrl.threshold, "g": ctrl.g},
+                  "why": "torchrl SAC on DMC pendulum swingup returned 0 at every check up to 80K env steps "
+                         "on this CPU (sparse reward); the scripted controller clearly solves the task."}
+    else:
+        from torchrl_diffil.trainers.expert import load_expert_actor
+
+        run = Path(a.run_dir)
+        policy = load_expert_actor(env_id, run / "actor.pt")
+        training = json.loads((run / "training.json").read_text())
+        record = {"kind": "sac", "training": {k: training[k] for k in ("steps", "updates", "wall_time_s", "history")},
+                  "config": training["config"]}
+    env = make_env(env_id, from_pixels=False, seed=a.seed, episode="expert")
+    torch.manual_seed(a.seed)
+    expert = torch.tensor(evaluate_policy(env, policy, a.episodes, H))
+    rand = torch.tensor(evaluate_policy(env, None, a.episodes, H))
+    record.update({
+        "env_id": env_id, "eval_episodes": a.episodes, "episode_length": H, "eval_seed": a.seed,
+        "expert_return_mean": expert.mean().item(), "expert_return_std": expert.std().item(),
+        "random_return_mean": rand.mean().item(), "random_return_std": rand.std().item(),
+    })
+    if not a.scripted:
+        shutil.copyfile(run / "actor.pt", EXPERTS_DIR / f"{env_id}.pt")
+    (EXPERTS_DIR / f"{env_id}.json").write_text(json.dumps(record, indent=2))
+    print(f"{env_id}: expert {expert.mean():.1f} ± {expert.std():.1f}, random {rand.mean():.1f} ± {rand.std():.1f} "
+          f"-> {EXPERTS_DIR / (env_id + '.json')}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,180 @@
+"""Datasets, frame buffers and experts: rebuild on mismatch, corruption detection,
+sequences within episodes, determinism, experts that load and act."""
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_diffil.data import (
+    EXPERTS_DIR, DatasetError, FrameBuffer, collect_transitions, load_dataset, load_expert,
+    load_or_build_dataset,
+)
+from torchrl_diffil.data.experts import expert_info
+from torchrl_diffil.envs import make_env
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    buf = load_or_build_dataset("pend", "random", size=450, seed=0, data_dir=root, progress=False)
+    return root, buf
+
+
+def _path(root):
+    (p,) = [d for d in root.iterdir() if d.is_dir()]
+    return p
+
+
+def test_dataset_layout_and_manifest(tiny):
+    root, buf = tiny
+    assert len(buf) == 450
+    d = buf.data
+    assert d["pixels"].dtype == torch.uint8 and d["pixels"].shape[1:] == (3, 32, 32)
+    assert d["next_pixels"].shape == d["pixels"].shape
+    assert d["observation"].shape[1:] == (3,) and d["action"].shape[1:] == (1,)
+    # random episodes of the pendulum family are 200 steps (paper table): 200 + 200 + 50 rows
+    assert d["step_count"].reshape(-1).tolist()[:3] == [0, 1, 2]
+    assert (d["episode_length"] == 200).all()
+    man = json.loads((_path(root) / "manifest.json").read_text())
+    for k in ("env_id", "policy", "policy_hash", "seed", "size", "image_size", "code_version", "checksum"):
+        assert k in man
+    assert man["size"] == 450 and man["env_id"] == "pend"
+
+
+def test_valid_dataset_is_reused(tiny):
+    root, _ = tiny
+    p = _path(root)
+    mtime = (p / "manifest.json").stat().st_mtime_ns
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "rebuilding" warning
+        load_or_build_dataset("pend", "random", size=450, seed=0, data_dir=root, progress=False)
+    assert (p / "manifest.json").stat().st_mtime_ns == mtime
+
+
+def test_mismatch_and_corruption_detected(tmp_path):
+    buf = load_or_build_dataset("pend", "random", size=60, seed=1, data_dir=tmp_path, progress=False)
+    p = _path(tmp_path)
+    original = buf.data["pixels"].clone()
+    # manifest mismatch: asking for another seed is a different dataset
+    with pytest.raises(DatasetError, match="mismatch on 'seed'"):
+        load_dataset(p, {"seed": 2})
+    # corrupt bytes: checksum fails; the loader warns and rebuilds rather than using it
+    pix = next(p.rglob("pixels.memmap"))
+    raw = bytearray(pix.read_bytes())
+    raw[100] ^= 0xFF
+    pix.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match="checksum"):
+        load_dataset(p)
+    with pytest.warns(UserWarning, match="rebuilding"):
+        rebuilt = load_or_build_dataset("pend", "random", size=60, seed=1, data_dir=tmp_path, progress=False)
+    assert torch.equal(rebuilt.data["pixels"], original)  # same seed: the same bytes again
+    # truncated file
+    pix = next(p.rglob("pixels.memmap"))
+    pix.write_bytes(pix.read_bytes()[:1000])
+    with pytest.raises(DatasetError):
+        load_dataset(p)
+    # missing manifest (a killed write)
+    (p / "manifest.json").unlink()
+    with pytest.raises(DatasetError, match="no manifest"):
+        load_dataset(p)
+
+
+def test_same_seed_same_bytes():
+    a = collect_transitions("re2", None, 60, episode="random", seed=3, progress=False)
+    b = collect_transitions("re2", None, 60, episode="random", seed=3, progress=False)
+    c = collect_transitions("re2", None, 60, episode="random", seed=4, progress=False)
+    assert torch.equal(a["pixels"], b["pixels"]) and torch.equal(a["action"], b["action"])
+    assert not torch.equal(a["pixels"], c["pixels"])
+
+
+def _rows(ep_lengths, frame_value_of=lambda e, t: e * 100 + t):
+    """Synthetic rows whose pixels encode (episode, t) so sequences can be read back."""
+    rows = []
+    for e, H in enumerate(ep_lengths):
+        for t in range(H):
+            rows.append((e, t, H))
+    n = len(rows)
+    pix = torch.zeros(n, 3, 2, 2, dtype=torch.uint8)
+    nxt = torch.zeros_like(pix)
+    for i, (e, t, H) in enumerate(rows):
+        pix[i] = frame_value_of(e, t) % 256
+        nxt[i] = frame_value_of(e, t + 1) % 256
+    f = lambda *s: torch.zeros(n, *s)  # noqa: E731
+    return TensorDict({
+        "pixels": pix, "next_pixels": nxt, "observation": f(1), "next_observation": f(1), "action": f(1),
+        "reward": f(1), "terminated": torch.zeros(n, 1, dtype=torch.bool), "truncated": torch.zeros(n, 1, dtype=torch.bool),
+        "done": torch.zeros(n, 1, dtype=torch.bool),
+        "step_count": torch.tensor([[t] for _, t, _ in rows]), "episode_length": torch.tensor([[H] for *_, H in rows]),
+    }, [n])
+
+
+def test_sequences_never_cross_episodes():
+    buf = FrameBuffer(data=_rows([5, 2, 6], frame_value_of=lambda e, t: 10 * (e + 1) + t))
+    out = buf.gather(torch.arange(13))
+    seq = out["pixels_seq"][:, :, 0, 0, 0].tolist()
+    assert seq[0] == [10, 10, 10, 10]          # t=0: first frame repeated
+    assert seq[2] == [10, 10, 11, 12]
+    assert seq[4] == [11, 12, 13, 14]
+    assert seq[5] == [20, 20, 20, 20]          # new episode: nothing from the previous one
+    assert seq[6] == [20, 20, 20, 21]
+    assert seq[12] == [32, 33, 34, 35]
+    nxt = out["next", "pixels_seq"][:, :, 0, 0, 0].tolist()
+    assert nxt[0] == [10, 10, 10, 11] and nxt[4] == [12, 13, 14, 15]
+    assert torch.equal(out["next", "pixels_seq"][:, -1], out["next", "pixels"])
+
+
+def test_fifo_wraps_and_clamps_to_oldest():
+    buf = FrameBuffer(capacity=6)
+    data = _rows([10], frame_value_of=lambda e, t: t)
+    buf.extend(data[:4])
+    buf.extend(data[4:9])  # 9 rows into 6: rows t=3..8 remain
+    assert len(buf) == 6
+    assert sorted(buf.data["pixels"][:, 0, 0, 0].tolist()) == [3, 4, 5, 6, 7, 8]
+    oldest = buf.oldest
+    seq = buf.gather(torch.tensor([oldest, (oldest + 2) % 6, (oldest + 5) % 6]))["pixels_seq"][:, :, 0, 0, 0].tolist()
+    assert seq[0] == [3, 3, 3, 3]   # t=3 but t=0..2 were overwritten: clamp, never read new rows
+    assert seq[1] == [3, 3, 4, 5]
+    assert seq[2] == [5, 6, 7, 8]
+    state = buf.state_dict()
+    other = FrameBuffer(capacity=6)
+    other.load_state_dict(state)
+    assert torch.equal(other.gather(torch.arange(6))["pixels_seq"], buf.gather(torch.arange(6))["pixels_seq"])
+
+
+def test_buffer_matches_online_pixels_seq():
+    env = make_env("cs", seed=0, episode=7)
+    td = env.rollout(7)
+    from torchrl_diffil.data import transitions_from_rollout
+
+    buf = FrameBuffer(data=transitions_from_rollout(td))
+    out = buf.gather(torch.arange(7))
+    assert torch.equal(out["pixels_seq"], td["pixels_seq"])
+    assert torch.equal(out["next", "pixels_seq"], td["next", "pixels_seq"])
+
+
+def test_shipped_experts_load_safely_and_act():
+    shipped = sorted(p.stem for p in EXPERTS_DIR.glob("*.json"))
+    assert "pend" in shipped
+    for env_id in shipped:
+        info = expert_info(env_id)
+        assert info["expert_return_mean"] > info["random_return_mean"]
+        if info["kind"] == "sac":
+            torch.load(EXPERTS_DIR / f"{env_id}.pt", weights_only=True)
+        policy = load_expert(env_id)
+        env = make_env(env_id, from_pixels=False, seed=0, episode=5)
+        td = env.rollout(5, policy)
+        assert td["action"].shape[0] == 5 and torch.isfinite(td["action"]).all()
+
+
+def test_missing_expert_has_clear_error():
+    with pytest.raises(FileNotFoundError, match="train_expert.py env=acrobot"):
+        expert_info("acrobot")
+
+
+def test_scripted_pendulum_expert_swings_up():
+    env = make_env("pend", from_pixels=False, seed=0, episode=400)
+    td = env.rollout(400, load_expert("pend"))
+    assert td["next", "reward"][-100:].mean() > 0.8  # upright for the last 100 steps

@@ -1,0 +1,179 @@
+"""Frame buffers: transitions stored in time order, 4-frame sequences gathered by index.
+
+One class serves the four buffers of the paper (Appendix B.1): the static datasets
+``B^SE``, ``B^SR``, ``B^TR`` (loaded from memmapped TensorDicts) and the learner's FIFO
+``B^TL`` (50K transitions, the oldest replaced first).
+
+Each row is one transition ``t``: ``pixels`` (frame ``o_t``), ``next_pixels`` (``o_{t+1}``),
+``observation``, ``next_observation``, ``action``, ``reward`` (true reward, evaluation
+only), ``terminated``, ``truncated``, ``done``, ``step_count`` (``t``) and
+``episode_length`` (``H`` of the episode the row belongs to). Rows of an episode are
+contiguous, so the sequence ending at row ``i`` is rows ``i-3 .. i`` clamped to the
+episode start (``i - step_count[i]``) and, for a FIFO that wrapped, to the oldest row still
+stored. Clamping repeats the first frame: the same padding as ``pixels_seq`` online.
+
+Why not ``torchrl``'s ``SliceSampler``: measured here, index arithmetic is ~3x faster for
+batches of 4-frame sequences (DESIGN.md section 6), and the static datasets need no sampler
+state. ``next_pixels`` doubles the frame storage (not 4x as storing sequences would): it
+keeps every transition's reward frame available even at episode ends.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from ..transforms.pixels import SEQ_LEN
+
+__all__ = ["FrameBuffer", "TRANSITION_KEYS"]
+
+TRANSITION_KEYS = ("pixels", "next_pixels", "observation", "next_observation", "action", "reward",
+                   "terminated", "truncated", "done", "step_count", "episode_length")
+
+
+class FrameBuffer:
+    """A fixed-capacity, time-ordered transition store with sequence gathering.
+
+    Args:
+        capacity: maximum number of transitions; ``extend`` overwrites the oldest (FIFO).
+        data: optional pre-filled TensorDict (e.g. a loaded memmapped dataset); its length
+            sets ``capacity`` when ``capacity`` is None.
+    """
+
+    def __init__(self, capacity: int | None = None, data: TensorDictBase | None = None):
+        if data is not None:
+            missing = [k for k in TRANSITION_KEYS if k not in data.keys()]
+            if missing:
+                raise KeyError(f"FrameBuffer data lacks keys {missing}")
+            capacity = capacity or data.shape[0]
+            if data.shape[0] > capacity:
+                raise ValueError(f"data has {data.shape[0]} rows, more than capacity {capacity}")
+        if capacity is None or capacity <= 0:
+            raise ValueError(f"capacity must be a positive int, got {capacity}")
+        self.capacity = int(capacity)
+        self._data = None
+        self._size = 0
+        self._cursor = 0  # next row to write
+        if data is not None:
+            if data.shape[0] == self.capacity:
+                self._data, self._size = data, self.capacity
+            else:
+                self.extend(data)
+
+    # -- writing -----------------------------------------------------------------------------
+    def extend(self, rows: TensorDictBase) -> None:
+        """Append rows (time-ordered transitions) FIFO."""
+        rows = rows.select(*TRANSITION_KEYS)
+        if self._data is None:
+            self._data = rows[:1].expand(self.capacity).clone().zero_()
+            self._data = TensorDict({k: v.clone() for k, v in self._data.items()}, [self.capacity])
+        n = rows.shape[0]
+        if n >= self.capacity:
+            rows, n = rows[-self.capacity:], self.capacity
+        idx = (torch.arange(n) + self._cursor) % self.capacity
+        self._data[idx] = rows
+        self._cursor = int((self._cursor + n) % self.capacity)
+        self._size = min(self.capacity, self._size + n)
+
+    def __len__(self) -> int:
+        return self._size
+
+    @property
+    def data(self) -> TensorDictBase:
+        """The stored rows in storage order (only the filled part)."""
+        return self._data[: self._size] if self._size < self.capacity else self._data
+
+    @property
+    def oldest(self) -> int:
+        return self._cursor if self._size == self.capacity else 0
+
+    # -- reading -----------------------------------------------------------------------------
+    def sample_indices(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        if self._size == 0:
+            raise RuntimeError("cannot sample from an empty FrameBuffer")
+        return torch.randint(self._size, (n,), generator=generator)
+
+    def sequence_indices(self, idx: torch.Tensor, length: int = SEQ_LEN) -> torch.Tensor:
+        """Row indices ``[N, length]`` of the frames ``t-length+1 .. t`` ending at rows ``idx``,
+        clamped to the episode start and to the oldest stored row (padding by repetition)."""
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        age = (idx - self.oldest) % self.capacity  # how many older rows are still stored
+        back_limit = torch.minimum(self._data["step_count"][idx].reshape(-1).long(), age)
+        offsets = torch.arange(length - 1, -1, -1)  # length-1, ..., 0
+        back = torch.minimum(offsets.unsqueeze(0), back_limit.unsqueeze(1))
+        return (idx.unsqueeze(1) - back) % self.capacity
+
+    def gather(self, idx: torch.Tensor, keys=None) -> TensorDict:
+        """Rows ``idx`` with ``pixels_seq`` (frames ending at ``o_t``) and the TorchRL-style
+        ``("next", "pixels")`` / ``("next", "pixels_seq")`` (frames ending at ``o_{t+1}``)."""
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        rows = self._data[idx]
+        seq_idx = self.sequence_indices(idx)
+        pix = self._data["pixels"]
+        seq = pix[seq_idx.reshape(-1)].reshape(*seq_idx.shape, *pix.shape[1:])
+        next_seq = torch.cat([seq[:, 1:], rows["next_pixels"].unsqueeze(1)], 1)
+        # at t = 0 the sequence is 4 copies of o_0; the next one is (o_0, o_0, o_0, o_1)
+        out = TensorDict(
+            {
+                "pixels": rows["pixels"], "pixels_seq": seq, "observation": rows["observation"],
+                "action": rows["action"], "step_count": rows["step_count"],
+                "episode_length": rows["episode_length"],
+                "next": {
+                    "pixels": rows["next_pixels"], "pixels_seq": next_seq,
+                    "observation": rows["next_observation"], "reward": rows["reward"],
+                    "terminated": rows["terminated"], "truncated": rows["truncated"], "done": rows["done"],
+                    "step_count": rows["step_count"] + 1, "episode_length": rows["episode_length"],
+                },
+            },
+            batch_size=[idx.shape[0]],
+        )
+        return out if keys is None else out.select(*keys)
+
+    def sample(self, n: int, generator: torch.Generator | None = None) -> TensorDict:
+        return self.gather(self.sample_indices(n, generator))
+
+    # -- state -------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"data": None if self._data is None else self.data.to_dict(),
+                "size": self._size, "cursor": self._cursor, "capacity": self.capacity}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.capacity = int(state["capacity"])
+        self._size, self._cursor = int(state["size"]), int(state["cursor"])
+        self._data = None
+        if state["data"] is not None:
+            from ..trainers.common import td_from_state
+
+            stored = td_from_state(state["data"])
+            self._data = stored if stored.shape[0] == self.capacity else \
+                torch.cat([stored, stored[:1].expand(self.capacity - stored.shape[0]).clone().zero_()])
+
+
+def transitions_from_rollout(td: TensorDictBase) -> TensorDict:
+    """Flatten a TorchRL rollout / collector batch (time last) into FrameBuffer rows.
+
+    ``episode_length`` is the number of transitions of the row's episode when the episode
+    ends inside ``td``; for an episode still running at the end of ``td`` it is left as the
+    steps seen so far + 1 (collectors' in-flight episodes: only the learner buffer has them,
+    and the learner's frames get no time label).
+    """
+    td = td.reshape(-1)
+    step = td["step_count"].reshape(-1).long()
+    done = td["next", "done"].reshape(-1)
+    # episode id: increments after each done, and at each step_count == 0
+    starts = (step == 0).long()
+    ep = torch.cumsum(starts, 0)
+    ep_len = torch.zeros_like(step)
+    for e in ep.unique():
+        m = ep == e
+        ep_len[m] = int(step[m].max()) + 1
+    return TensorDict(
+        {
+            "pixels": td["pixels"], "next_pixels": td["next", "pixels"],
+            "observation": td["observation"], "next_observation": td["next", "observation"],
+            "action": td["action"], "reward": td["next", "reward"],
+            "terminated": td["next", "terminated"], "truncated": td["next", "truncated"],
+            "done": done.reshape(-1, 1), "step_count": step.reshape(-1, 1),
+            "episode_length": ep_len.reshape(-1, 1),
+        },
+        batch_size=[td.shape[0]],
+    )

@@ -1,0 +1,56 @@
+"""SAC actor and twin critics on the true state (paper Appendix A.3-A.4, network table).
+
+Critic and policy: Dense(256, ReLU) x2; the policy outputs ``2 x action_dim`` (mean and a
+positive scale, ``NormalParamExtractor``) for a tanh-squashed Gaussian bounded by the
+env's action spec. Used for the source experts and for the target learner.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate
+
+__all__ = ["make_sac_actor", "make_sac_critic", "make_sac_loss", "SAC_HIDDEN"]
+
+SAC_HIDDEN = (256, 256)
+
+
+def make_sac_actor(obs_dim: int, action_spec: Bounded, hidden=SAC_HIDDEN, obs_key="observation") -> ProbabilisticActor:
+    """Tanh-Gaussian policy ``pi(a|s)``; keys ``obs_key`` -> ``loc, scale, action``."""
+    act_dim = action_spec.shape[-1]
+    net = nn.Sequential(
+        MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=list(hidden), activation_class=nn.ReLU),
+        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
+    )
+    module = TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"])
+    return ProbabilisticActor(
+        module, spec=action_spec, in_keys=["loc", "scale"], distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
+        default_interaction_type="random", return_log_prob=False,
+    )
+
+
+def make_sac_critic(obs_dim: int, act_dim: int, hidden=SAC_HIDDEN, obs_key="observation") -> ValueOperator:
+    """``Q(s, a)``; keys ``(obs_key, action)`` -> ``state_action_value``."""
+    net = MLP(in_features=obs_dim + act_dim, out_features=1, num_cells=list(hidden), activation_class=nn.ReLU)
+    return ValueOperator(net, in_keys=[obs_key, "action"])
+
+
+def make_sac_loss(actor, critic, *, gamma: float = 0.99, tau: float = 0.005, alpha_init: float = 1.0,
+                  target_entropy="auto"):
+    """TorchRL ``SACLoss`` (twin Q, auto-tuned entropy) and its EMA target updater."""
+    loss = SACLoss(actor_network=actor, qvalue_network=critic, num_qvalue_nets=2, loss_function="l2",
+                   delay_actor=False, delay_qvalue=True, alpha_init=alpha_init, target_entropy=target_entropy)
+    loss.make_value_estimator(gamma=gamma)
+    return loss, SoftUpdate(loss, tau=tau)
+
+
+def init_lazy(actor, obs_dim: int, action_spec) -> None:
+    """Run one forward pass so every parameter is materialised (before building optimizers)."""
+    from tensordict import TensorDict
+
+    with torch.no_grad():
+        actor(TensorDict({"observation": torch.zeros(1, obs_dim)}, [1]))
