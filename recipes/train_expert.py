@@ -15,7 +15,12 @@ def main(cfg: DictConfig) -> None:
 
     from torchrl_diffil.trainers.expert import ExpertConfig, train_sac_expert
 
+    import torch
+
     c = OmegaConf.to_container(cfg, resolve=True)
+    # SAC's 256x256 MLPs gain nothing from intra-op threads, and with two cores threads make
+    # the update ~10x slower as soon as anything else runs (measured here).
+    torch.set_num_threads(c.pop("threads"))
     resume = c.pop("resume")
     env = c.pop("env")
     c.setdefault("out_dir", f"runs/expert/{env}")

@@ -14,6 +14,7 @@ eval_episodes: 5
 seed: 0
 out_dir: null
 resume: true
+threads: 1
 hydra:
   run:
     dir: ${oc.env:PWD}/runs/hydra/expert_${env}

@@ -128,6 +128,29 @@ class FrameBuffer:
         )
         return out if keys is None else out.select(*keys)
 
+    def next_sequence_index(self, length: int = SEQ_LEN) -> tuple[torch.Tensor, torch.Tensor]:
+        """For bulk relabelling: indices of the frames of ``o_seq,t+1`` of every stored row.
+
+        Returns ``(seq_index [N, length], extra_rows [E])``: ``seq_index`` points into the
+        table ``cat(pixels[0..N), next_pixels[extra_rows])``, so each stored frame is encoded
+        once. ``o_t+1`` is the next row's ``pixels`` when that row continues the episode, and
+        the row's own ``next_pixels`` otherwise (episode ends, the newest row).
+        """
+        n = self._size
+        rows = torch.arange(n)
+        step = self._data["step_count"].reshape(-1)[:n].long() if n < self.capacity else \
+            self._data["step_count"].reshape(-1).long()
+        done = self._data["done"].reshape(-1)[:n] if n < self.capacity else self._data["done"].reshape(-1)
+        newest = (self._cursor - 1) % self.capacity
+        nxt = (rows + 1) % self.capacity
+        follows = (rows != newest) & ~done & (step[nxt % n] == step + 1)
+        extra_rows = rows[~follows]
+        extra_pos = torch.full((n,), -1, dtype=torch.long)
+        extra_pos[extra_rows] = n + torch.arange(extra_rows.numel())
+        next_idx = torch.where(follows, nxt, extra_pos)
+        seq = self.sequence_indices(rows, length)
+        return torch.cat([seq[:, 1:], next_idx.unsqueeze(1)], 1), extra_rows
+
     def sample(self, n: int, generator: torch.Generator | None = None) -> TensorDict:
         return self.gather(self.sample_indices(n, generator))
 

@@ -62,7 +62,7 @@ def expert_info(env_id: str) -> dict:
         raise FileNotFoundError(
             f"no expert shipped for env {env_id!r} (looked for {path}); shipped experts: {shipped}. "
             f"Train one with `python recipes/train_expert.py env={env_id}` and install it with "
-            f"`python recipes/train_expert.py env={env_id} install=true`."
+            f"`python recipes/install_expert.py --env {env_id} --from runs/expert/{env_id}`."
         )
     return json.loads(path.read_text())
 

@@ -85,6 +85,7 @@ def train_sac_expert(cfg: ExpertConfig, logger=None, resume: bool = True, progre
         collector = Collector(
             env, actor, frames_per_batch=cfg.steps_per_batch, total_frames=remaining,
             init_random_frames=max(0, cfg.init_random_steps - state["steps"]), reset_at_each_iter=False,
+            auto_register_policy_transforms=False,
         )
         bar = tqdm(total=cfg.total_steps, initial=state["steps"], disable=not progress, desc=f"SAC {cfg.env_id}")
         t0 = time.time() - state["wall"]

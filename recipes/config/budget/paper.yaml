@@ -1,0 +1,11 @@
+# The paper's buffers (Appendix B.1: 50K each, B^TL initialised with random transitions and
+# refreshed by 1,000 learner transitions per epoch); 300 epochs (D3IL's budget for the DMC
+# pendulum family). Hours to days on 2 CPU cores: run it in the background, it resumes.
+name: paper
+epochs: 300
+dataset_size: 50000
+tl_buffer_size: 50000
+tl_init_size: 50000
+env_steps_per_epoch: 1000
+eval_every: 1
+eval_episodes: 1

@@ -1,0 +1,11 @@
+# The main job's default: a few epochs with small datasets, ~15 minutes on 2 CPU cores
+# including building the datasets. Per-epoch work (model steps, SAC updates, env steps)
+# stays at the scenario's paper settings.
+name: quick
+epochs: 6
+dataset_size: 10000
+tl_buffer_size: 50000
+tl_init_size: 5000
+env_steps_per_epoch: 1000
+eval_every: 1
+eval_episodes: 2

@@ -1,0 +1,9 @@
+# For tests: one tiny epoch.
+name: smoke
+epochs: 1
+dataset_size: 300
+tl_buffer_size: 1000
+tl_init_size: 200
+env_steps_per_epoch: 50
+eval_every: 1
+eval_episodes: 1

@@ -1,0 +1,34 @@
+# DIFF-IL run (paper Algorithm 1). Compose: scenario=<id> budget=quick|paper|smoke; override
+# any key, e.g. `python recipes/diffil.py scenario=pend-to-cs method=no_frame_label seed=1`.
+defaults:
+  - diffil_schema
+  - scenario: cs-to-pend
+  - budget: quick
+  - _self_
+
+method: diffil            # diffil | no_seq_wgan | no_frame_label | seq_only
+seed: 0
+device: cpu               # cpu | cuda
+critic_steps_per_generator_step: 5   # the paper's 5:1 critic:generator ratio (n = 5)
+rl_batch_size: 256
+sac_lr: 3.0e-4
+gamma: 0.99
+tau: 0.005
+reward_frame_index: next  # F_f sees o_{t+1} (main text) | current (o_t, appendix)
+out_dir: runs/diffil/${scenario.id}/${method}/seed${seed}
+data_dir: null            # null: $TORCHRL_DIFFIL_DATA or ~/.cache/torchrl_diffil/datasets
+logger: csv               # csv | wandb (offline works: WANDB_MODE=offline) | none
+resume: false
+progress: true
+threads_model: 2
+threads_rl: 1
+on_nan: stop              # stop | skip
+
+hydra:
+  run:
+    dir: ${out_dir}/hydra
+  sweep:
+    dir: runs/multirun
+    subdir: ${scenario.id}/${method}/seed${seed}
+  job:
+    chdir: false

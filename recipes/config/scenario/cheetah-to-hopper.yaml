@@ -1,0 +1,17 @@
+# cheetah-to-hopper: paper Appendix B.3 (MuJoCo tasks table + shared table). Source cheetah, target hopper.
+id: cheetah-to-hopper
+source: cheetah
+target: hopper
+lambda_disc: 0.05
+lambda_gen: 0.01
+model_batch_size: 64
+model_train_num: 100
+rl_train_num: 1000
+lambda_recon: 1.0
+lambda_fcon: 1.0
+lambda_gp: 10.0
+alpha: 0.5
+lambda_label_seq_source: 10.0
+lambda_label_seq_target: 1.0e-3
+lambda_label_frame: 10.0
+model_lr: 1.0e-3

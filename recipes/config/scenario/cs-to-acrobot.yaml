@@ -1,0 +1,17 @@
+# cs-to-acrobot: paper Appendix B.3 (Pendulum tasks table + shared table). Source cs, target acrobot.
+id: cs-to-acrobot
+source: cs
+target: acrobot
+lambda_disc: 50.0
+lambda_gen: 10.0
+model_batch_size: 128
+model_train_num: 100
+rl_train_num: 1000
+lambda_recon: 0.5
+lambda_fcon: 1.0
+lambda_gp: 10.0
+alpha: 0.5
+lambda_label_seq_source: 10.0
+lambda_label_seq_target: 1.0e-3
+lambda_label_frame: 10.0
+model_lr: 1.0e-3

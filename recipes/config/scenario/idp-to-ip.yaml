@@ -1,0 +1,17 @@
+# idp-to-ip: paper Appendix B.3 (Pendulum tasks table + shared table). Source idp, target ip.
+id: idp-to-ip
+source: idp
+target: ip
+lambda_disc: 1.0
+lambda_gen: 0.05
+model_batch_size: 128
+model_train_num: 200
+rl_train_num: 2000
+lambda_recon: 0.5
+lambda_fcon: 0.1
+lambda_gp: 10.0
+alpha: 0.5
+lambda_label_seq_source: 10.0
+lambda_label_seq_target: 1.0e-3
+lambda_label_frame: 10.0
+model_lr: 1.0e-3

@@ -1,0 +1,17 @@
+# walker-to-cheetah: paper Appendix B.3 (MuJoCo tasks table + shared table). Source walker, target cheetah.
+id: walker-to-cheetah
+source: walker
+target: cheetah
+lambda_disc: 0.5
+lambda_gen: 1.0
+model_batch_size: 64
+model_train_num: 100
+rl_train_num: 1000
+lambda_recon: 1.0
+lambda_fcon: 1.0
+lambda_gp: 10.0
+alpha: 0.5
+lambda_label_seq_source: 10.0
+lambda_label_seq_target: 1.0e-3
+lambda_label_frame: 10.0
+model_lr: 1.0e-3

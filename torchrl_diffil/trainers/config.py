@@ -1,0 +1,131 @@
+"""The DIFF-IL run configuration: one schema, validated once, before any work.
+
+Hydra composes ``recipes/config/diffil.yaml`` with a ``scenario/<id>.yaml`` (the paper's
+per-task hyperparameters, Appendix B.3 tables) and a ``budget/<name>.yaml`` (how long to
+run), checks the result against these dataclasses (an unknown or misspelt key, or a value of
+the wrong type, fails there, naming the key), and :func:`validate` checks ranges and ids.
+Library code never reads this object: :mod:`torchrl_diffil.trainers.diffil` receives it
+whole and hands explicit arguments to every builder.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from ..envs import ENV_SPECS, SCENARIOS
+
+__all__ = ["ScenarioConfig", "BudgetConfig", "DIFFILRunConfig", "ConfigError", "validate", "METHOD_NAMES"]
+
+METHOD_NAMES = ("diffil", "no_seq_wgan", "no_frame_label", "seq_only")
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the key and the valid choices."""
+
+
+@dataclass
+class ScenarioConfig:
+    """Paper Appendix B.3: shared table + the per-task tables (Pendulum / MuJoCo tasks)."""
+
+    id: str = "cs-to-pend"
+    source: str = "cs"
+    target: str = "pend"
+    lambda_disc: float = 50.0
+    lambda_gen: float = 0.5
+    model_batch_size: int = 128
+    model_train_num: int = 100
+    rl_train_num: int = 1000
+    lambda_recon: float = 0.5
+    lambda_fcon: float = 1.0
+    lambda_gp: float = 10.0
+    alpha: float = 0.5
+    lambda_label_seq_source: float = 10.0
+    lambda_label_seq_target: float = 1e-3
+    lambda_label_frame: float = 10.0
+    model_lr: float = 1e-3
+
+
+@dataclass
+class BudgetConfig:
+    """How long to run and how big the buffers are (the paper: 50K buffers, hundreds of epochs)."""
+
+    name: str = "quick"
+    epochs: int = 6
+    dataset_size: int = 10_000
+    tl_buffer_size: int = 50_000
+    tl_init_size: int = 5_000
+    env_steps_per_epoch: int = 1_000
+    eval_every: int = 1
+    eval_episodes: int = 2
+
+
+@dataclass
+class DIFFILRunConfig:
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    budget: BudgetConfig = field(default_factory=BudgetConfig)
+    method: str = "diffil"
+    seed: int = 0
+    device: str = "cpu"
+    critic_steps_per_generator_step: int = 5
+    rl_batch_size: int = 256
+    sac_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    reward_frame_index: str = "next"
+    out_dir: str = "runs/diffil"
+    data_dir: str | None = None
+    logger: str = "csv"
+    resume: bool = False
+    progress: bool = True
+    threads_model: int = 2
+    threads_rl: int = 1
+    on_nan: str = "stop"
+
+
+def _fail(key, value, why):
+    raise ConfigError(f"config key {key!r} = {value!r}: {why}")
+
+
+def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
+    """Check ids and ranges; raise :class:`ConfigError` naming the key and the valid choices."""
+    s, b = cfg.scenario, cfg.budget
+    if s.id not in SCENARIOS:
+        _fail("scenario.id", s.id, f"unknown scenario; valid: {', '.join(SCENARIOS)}")
+    if (s.source, s.target) != SCENARIOS[s.id]:
+        _fail("scenario.source/target", (s.source, s.target), f"scenario {s.id} is {SCENARIOS[s.id]}")
+    for key in ("source", "target"):
+        if getattr(s, key) not in ENV_SPECS:
+            _fail(f"scenario.{key}", getattr(s, key), f"unknown env; valid: {', '.join(ENV_SPECS)}")
+    if cfg.method not in METHOD_NAMES:
+        _fail("method", cfg.method, f"unknown method; valid: {', '.join(METHOD_NAMES)}")
+    if not 0.0 < s.alpha < 1.0:
+        _fail("scenario.alpha", s.alpha, "must lie in (0, 1)")
+    for f in fields(ScenarioConfig):
+        v = getattr(s, f.name)
+        if f.name.startswith("lambda") and v < 0:
+            _fail(f"scenario.{f.name}", v, "must be >= 0")
+        if f.name in ("model_batch_size", "model_train_num", "model_lr") and v <= 0:
+            _fail(f"scenario.{f.name}", v, "must be > 0")
+        if f.name == "rl_train_num" and v < 0:
+            _fail("scenario.rl_train_num", v, "must be >= 0")
+    for f in fields(BudgetConfig):
+        v = getattr(b, f.name)
+        if f.name != "name" and (v <= 0 if f.name != "tl_init_size" else v < 0):
+            _fail(f"budget.{f.name}", v, "must be positive")
+    if b.tl_init_size > b.tl_buffer_size:
+        _fail("budget.tl_init_size", b.tl_init_size, f"exceeds budget.tl_buffer_size = {b.tl_buffer_size}")
+    for key in ("critic_steps_per_generator_step", "rl_batch_size", "threads_model", "threads_rl"):
+        if getattr(cfg, key) <= 0:
+            _fail(key, getattr(cfg, key), "must be positive")
+    if not 0 < cfg.gamma < 1:
+        _fail("gamma", cfg.gamma, "must lie in (0, 1)")
+    if not 0 < cfg.tau <= 1:
+        _fail("tau", cfg.tau, "must lie in (0, 1]")
+    if cfg.reward_frame_index not in ("next", "current"):
+        _fail("reward_frame_index", cfg.reward_frame_index, "valid: next, current")
+    if cfg.logger not in ("csv", "wandb", "none"):
+        _fail("logger", cfg.logger, "valid: csv, wandb, none")
+    if cfg.on_nan not in ("stop", "skip"):
+        _fail("on_nan", cfg.on_nan, "valid: stop, skip")
+    if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
+        _fail("device", cfg.device, "valid: cpu, cuda, cuda:<n>")
+    return cfg
