@@ -25,8 +25,9 @@ threads_rl: 1
 on_nan: stop              # stop | skip
 
 hydra:
+  output_subdir: null     # the run writes its own config.yaml into out_dir
   run:
-    dir: ${out_dir}/hydra
+    dir: .
   sweep:
     dir: runs/multirun
     subdir: ${scenario.id}/${method}/seed${seed}

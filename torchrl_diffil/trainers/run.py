@@ -46,6 +46,10 @@ def run_diffil(cfg: DIFFILRunConfig) -> dict:
             f"or choose another out_dir: nothing was overwritten"
         )
     check_writable(run_dir)
+    import yaml
+    from dataclasses import asdict
+
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
     if cfg.device.startswith("cuda"):
         import torch
 

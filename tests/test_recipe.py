@@ -1,0 +1,156 @@
+"""The DIFF-IL recipe: smoke run, kill-and-resume, config validation, the paper's tables."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "diffil.py"
+TINY = ["budget=smoke", "scenario=pend-to-cs", "scenario.model_train_num=5", "scenario.model_batch_size=8",
+        "scenario.rl_train_num=10", "rl_batch_size=32", "progress=false"]
+
+
+def _run(args, timeout=600, **kw):
+    env = {**os.environ, "MUJOCO_GL": "egl", "WANDB_MODE": "offline", "PYTHONWARNINGS": "ignore"}
+    return subprocess.run([sys.executable, str(RECIPE), *args], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=timeout, **kw)
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("datasets")
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory, data_dir):
+    out = tmp_path_factory.mktemp("run") / "smoke"
+    res = _run([*TINY, f"out_dir={out}", f"data_dir={data_dir}"])
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out, res
+
+
+def test_smoke_run_outputs(smoke_run):
+    out, res = smoke_run
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["epochs_done"] == 1 and m["env_steps"] == 50
+    assert len(m["eval_returns"]) == 1
+    row = m["history"][0]
+    for key in ("model/loss_critic", "model/wasserstein_frame", "model/acc_seq_source_expert",
+                "sac/loss_qvalue", "reward/mean", "eval/return", "time/wall_s"):
+        assert key in row and row[key] == row[key], key  # present and not NaN
+    assert (out / "checkpoint.pt").stat().st_size > 0
+    assert (out / "learning_curve.png").stat().st_size > 1000
+    assert (out / "logs" / "scalars" / "eval" / "return.csv").exists() or \
+        any("return" in p.name for p in (out / "logs").rglob("*.csv"))
+    assert "mean of the last 10 evaluation episodes" in res.stdout
+    ck = torch.load(out / "checkpoint.pt", weights_only=True)  # safe format
+    assert int(ck["epoch"]) == 1
+
+
+def test_refuses_to_overwrite_a_run(smoke_run, data_dir):
+    out, _ = smoke_run
+    before = (out / "checkpoint.pt").read_bytes()
+    res = _run([*TINY, f"out_dir={out}", f"data_dir={data_dir}"])
+    assert res.returncode != 0 and "resume=true" in res.stderr
+    assert (out / "checkpoint.pt").read_bytes() == before
+
+
+def test_kill_and_resume(tmp_path, data_dir):
+    out = tmp_path / "killed"
+    args = [*TINY, "budget.epochs=3", f"out_dir={out}", f"data_dir={data_dir}"]
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.Popen([sys.executable, str(RECIPE), *args], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = out / "checkpoint.pt"
+    deadline = time.time() + 400
+    while time.time() < deadline and proc.poll() is None:
+        if ckpt.exists() and int(torch.load(ckpt, weights_only=True)["epoch"]) >= 1:
+            break
+        time.sleep(0.5)
+    assert proc.poll() is None, "run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    ck = torch.load(ckpt, weights_only=True)  # never corrupt: written atomically
+    epoch_at_kill = int(ck["epoch"])
+    tl_at_kill = ck["target_learner"]["data"]["pixels"][: int(ck["target_learner"]["size"])].clone()
+    assert 1 <= epoch_at_kill < 3
+    res = _run([*args, "resume=true"])
+    assert res.returncode == 0, res.stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["epochs_done"] == 3
+    assert [r["epoch"] for r in m["history"]] == [1, 2, 3]
+    # the resumed run continued from the stored B^TL: its oldest frames are still there
+    ck2 = torch.load(ckpt, weights_only=True)
+    assert torch.equal(ck2["target_learner"]["data"]["pixels"][: tl_at_kill.shape[0]], tl_at_kill)
+    # logs were appended, not overwritten: epoch.csv has a row for every epoch
+    rows = (out / "logs" / "scalars" / "epoch.csv").read_text().split()
+    assert len(rows) >= 3
+
+
+@pytest.mark.parametrize("override, message", [
+    (["scenario=pend-to-walker"], "pend-to-walker"),
+    (["method=gail"], "valid: diffil, no_seq_wgan"),
+    (["scenario.alpha=1.5"], "scenario.alpha"),
+    (["scenario.model_batch_size=-4"], "scenario.model_batch_size"),
+    (["scenario.lamda_disc=3"], "lamda_disc"),
+    (["budget.epochs=many"], "epochs"),
+    (["logger=tensorboardx"], "valid: csv, wandb, none"),
+])
+def test_bad_config_fails_before_work(tmp_path, override, message):
+    out = tmp_path / "bad"
+    res = _run([*TINY, f"out_dir={out}", f"data_dir={tmp_path / 'd'}", *override], timeout=120)
+    assert res.returncode != 0
+    assert message in res.stderr + res.stdout
+    assert not (tmp_path / "d").exists()  # no dataset was built
+
+
+def test_unwritable_out_dir_reported(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    if os.access(ro, os.W_OK):  # running as root: permissions are not enforced
+        blocker = tmp_path / "file"
+        blocker.write_text("x")
+        target = blocker / "sub"
+    else:
+        target = ro / "sub"
+    res = _run([*TINY, f"out_dir={target}", f"data_dir={tmp_path / 'd'}"], timeout=120)
+    assert res.returncode != 0 and "not writable" in res.stderr and str(target) in res.stderr
+
+
+PAPER_PENDULUM = {  # Appendix B.3, "Hyperparameter setup for Pendulum tasks"
+    "ip-to-idp": (1, 0.05, 128, 200, 2000), "idp-to-ip": (1, 0.05, 128, 200, 2000),
+    "re2-to-re3": (1, 1, 64, 100, 2000), "re3-to-re2": (50, 1, 64, 100, 2000),
+    "pend-to-cs": (50, 0.5, 128, 100, 1000), "pend-to-acrobot": (1, 10, 128, 100, 1000),
+    "cs-to-pend": (50, 0.5, 128, 100, 1000), "cs-to-acrobot": (50, 10, 128, 100, 1000),
+}
+PAPER_MUJOCO = {  # Appendix B.3, "Hyperparameter setup for MuJoCo tasks"
+    "walker-to-cheetah": (0.5, 1, 64, 100, 1000), "cheetah-to-walker": (0.02, 0.05, 64, 100, 1000),
+    "hopper-to-cheetah": (0.1, 0.1, 64, 100, 1000), "cheetah-to-hopper": (0.05, 0.01, 64, 100, 1000),
+    "walker-to-hopper": (1, 0.01, 64, 50, 1000), "hopper-to-walker": (0.02, 0.05, 64, 50, 1000),
+}
+
+
+def test_scenario_yamls_pin_the_paper_tables():
+    from torchrl_diffil.envs import SCENARIOS
+
+    files = {p.stem: yaml.safe_load(p.read_text()) for p in (ROOT / "recipes/config/scenario").glob("*.yaml")}
+    assert set(files) == set(SCENARIOS)
+    for sid, (d, g, bs, nm, nrl) in {**PAPER_PENDULUM, **PAPER_MUJOCO}.items():
+        c = files[sid]
+        assert (c["lambda_disc"], c["lambda_gen"], c["model_batch_size"], c["model_train_num"],
+                c["rl_train_num"]) == (d, g, bs, nm, nrl), sid
+        assert (c["source"], c["target"]) == SCENARIOS[sid]
+        # shared table, with its exceptions
+        mujoco = sid in PAPER_MUJOCO
+        assert c["lambda_recon"] == ((0.5 if sid == "hopper-to-walker" else 1.0) if mujoco else 0.5)
+        assert c["lambda_fcon"] == (0.1 if sid in ("ip-to-idp", "idp-to-ip") else 1.0)
+        assert (c["lambda_gp"], c["alpha"], c["lambda_label_seq_source"], c["lambda_label_seq_target"],
+                c["lambda_label_frame"], c["model_lr"]) == (10, 0.5, 10, 1e-3, 10, 1e-3)
