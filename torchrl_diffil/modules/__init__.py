@@ -1,0 +1,22 @@
+"""DIFF-IL networks: encoder, decoders, WGAN critics and label nets (paper Appendix A.4)."""
+from .networks import (
+    concat_sequence_features,
+    Decoder,
+    DIFFILModels,
+    Encoder,
+    LabelNet,
+    make_diffil_models,
+    SequenceEncoder,
+    WGANCritic,
+)
+
+__all__ = [
+    "Encoder",
+    "Decoder",
+    "WGANCritic",
+    "LabelNet",
+    "SequenceEncoder",
+    "DIFFILModels",
+    "make_diffil_models",
+    "concat_sequence_features",
+]

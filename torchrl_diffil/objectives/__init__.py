@@ -1,0 +1,30 @@
+"""DIFF-IL objectives: the model losses of paper §4 / Appendix A.1 and the reward of Eq. (A.6)."""
+from .diffil import (
+    diffil_reward,
+    DIFFILLoss,
+    feature_consistency_loss,
+    frame_time_label_loss,
+    gradient_penalty,
+    METHODS,
+    reconstruction_loss,
+    sequence_label_loss,
+    time_labels,
+    wasserstein_estimate,
+    wgan_critic_loss,
+    wgan_generator_loss,
+)
+
+__all__ = [
+    "DIFFILLoss",
+    "METHODS",
+    "wasserstein_estimate",
+    "wgan_critic_loss",
+    "wgan_generator_loss",
+    "gradient_penalty",
+    "reconstruction_loss",
+    "feature_consistency_loss",
+    "sequence_label_loss",
+    "frame_time_label_loss",
+    "time_labels",
+    "diffil_reward",
+]

@@ -1,0 +1,645 @@
+"""DIFF-IL losses (paper §4 and Appendix A.1-A.2).
+
+Every equation of the paper lives in exactly one function of this module:
+
+=====================================  ===========================================
+paper                                  function
+=====================================  ===========================================
+``L_disc,f``, ``L_disc,s`` (Eq. A.1)   :func:`wgan_critic_loss`
+``L_gen,f``, ``L_gen,s`` (Eq. A.2)     :func:`wgan_generator_loss`
+GP (Eqs. A.7-A.9)                      :func:`gradient_penalty`
+reconstruction term of Eq. (A.3)       :func:`reconstruction_loss`
+feature-consistency term of Eq. (A.3)  :func:`feature_consistency_loss`
+``L_label,s`` (Eq. A.4)                :func:`sequence_label_loss`
+``L_label,f`` (Eq. A.5)                :func:`frame_time_label_loss`
+time label ``y_t`` (§4.3)              :func:`time_labels`
+reward ``R_t`` (Eq. A.6)               :func:`diffil_reward`
+=====================================  ===========================================
+
+:class:`DIFFILLoss` weighs and combines them (the ``alpha`` mixing of frame and sequence
+terms, Eqs. A.1, A.2, A.7, is :meth:`DIFFILLoss._mix`) and routes gradients so that each
+network is trained only by its own losses (DESIGN §5).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey, unravel_key
+from torch import nn
+
+from torchrl.objectives.common import LossModule
+
+from ..modules.networks import concat_sequence_features, DIFFILModels
+
+__all__ = [
+    "DIFFILLoss",
+    "METHODS",
+    "wasserstein_estimate",
+    "wgan_critic_loss",
+    "wgan_generator_loss",
+    "gradient_penalty",
+    "reconstruction_loss",
+    "feature_consistency_loss",
+    "sequence_label_loss",
+    "frame_time_label_loss",
+    "time_labels",
+    "diffil_reward",
+]
+
+
+# -----------------------------------------------------------------------------------------
+# The equations
+# -----------------------------------------------------------------------------------------
+def wasserstein_estimate(score_source: torch.Tensor, score_target: torch.Tensor) -> torch.Tensor:
+    """The critic's estimate of the Wasserstein-1 distance, ``E[D(z^S)] - E[D(z^T)]``.
+
+    Positive when the critic scores source features above target features. It is the
+    common term of Eqs. (A.1) and (A.2).
+    """
+    return score_source.mean() - score_target.mean()
+
+
+def wgan_critic_loss(score_source: torch.Tensor, score_target: torch.Tensor) -> torch.Tensor:
+    """Critic loss ``L_disc,f`` / ``L_disc,s`` of Eq. (A.1), without the gradient penalty.
+
+    ``E[-D(z^S) + D(z^T)]``: minimising it trains the critic to score source features high
+    and target features low.
+    """
+    return -wasserstein_estimate(score_source, score_target)
+
+
+def wgan_generator_loss(score_source: torch.Tensor, score_target: torch.Tensor) -> torch.Tensor:
+    """Generator loss ``L_gen,f`` / ``L_gen,s`` of Eq. (A.2): ``E[D(z^S) - D(z^T)]``.
+
+    Minimised by the encoder (the critic held fixed), it pulls the two feature distributions
+    together.
+    """
+    return wasserstein_estimate(score_source, score_target)
+
+
+def gradient_penalty(
+    critic: Callable[[torch.Tensor], torch.Tensor],
+    source: torch.Tensor,
+    target: torch.Tensor,
+    delta: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """WGAN-GP gradient penalty of one critic, Eqs. (A.7)-(A.9).
+
+    ``mean_i (||grad_x D(x_i)||_2 - 1)^2`` at the interpolates
+    ``x_i = delta_i * z^S_i + (1 - delta_i) * z^T_i`` with ``delta_i ~ U(0, 1)`` drawn per
+    sample (Eqs. A.8, A.9). Eq. (A.7) sums the gradients of ``D_f`` and ``D_s`` taken with
+    respect to inputs of different sizes; we read it as ``alpha * GP_f + (1 - alpha) * GP_s``
+    of two such standard terms (DESIGN §5), combined by :class:`DIFFILLoss`.
+
+    ``source`` and ``target`` are treated as constants (detached): the penalty trains only the
+    critic. The graph of the gradient is kept (``create_graph=True``) so that the penalty can
+    be back-propagated into the critic's parameters.
+
+    Args:
+        critic: maps ``[N, D]`` to scores ``[N, 1]``.
+        source, target (torch.Tensor): paired features ``[N, D]``.
+        delta (torch.Tensor, optional): interpolation factors ``[N, 1]``; sampled from
+            ``U(0, 1)`` if omitted.
+    """
+    if source.shape != target.shape:
+        raise ValueError(
+            f"gradient_penalty pairs source and target samples: shapes must match, got "
+            f"{list(source.shape)} and {list(target.shape)}."
+        )
+    source, target = source.detach(), target.detach()
+    if delta is None:
+        delta = torch.rand(source.shape[0], 1, device=source.device, dtype=source.dtype)
+    interpolates = (delta * source + (1 - delta) * target).requires_grad_(True)
+    scores = critic(interpolates)
+    (grad,) = torch.autograd.grad(
+        scores, interpolates, grad_outputs=torch.ones_like(scores), create_graph=True
+    )
+    return (grad.flatten(1).norm(2, dim=1) - 1).pow(2).mean()
+
+
+def reconstruction_loss(reconstruction: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
+    """Reconstruction term of Eq. (A.3), ``||o_t - q^d(z_t)||``, read as a pixel-wise MSE.
+
+    Both images are in the encoder's float scale (:meth:`Encoder.preprocess`). The paper's
+    ``||.||_2`` is implemented as the mean of squared errors (DESIGN §5): the usual choice for
+    autoencoders and what keeps the scale of ``lambda_recon`` independent of the image size.
+    """
+    return F.mse_loss(reconstruction, images)
+
+
+def feature_consistency_loss(re_encoded: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+    """Feature-consistency term of Eq. (A.3), ``||stopgrad(z_t) - p(q^{d'}(z_t))||``, as an MSE.
+
+    ``features`` (``z_t``) is detached — the bar of the paper — so only the cross-domain
+    reconstruction path ``p(q^{d'}(.))`` receives gradients from this term.
+    """
+    return F.mse_loss(re_encoded, features.detach())
+
+
+def sequence_label_loss(
+    logit_source: torch.Tensor,
+    label_source: torch.Tensor,
+    logit_target: torch.Tensor,
+    lambda_source: float = 10.0,
+    lambda_target: float = 1e-3,
+) -> torch.Tensor:
+    """Sequence label loss ``L_label,s`` of Eq. (A.4).
+
+    ``lambda^S * E_S[BCE(1_SE, F_s(z_seq))] + lambda^T * E_T[BCE(0, F_s(z_seq))]``: the
+    labels are one for sequences of ``B^SE`` and zero otherwise (``labels_expert_is_one``);
+    every target sequence is labelled zero. BCE is computed on logits.
+
+    Args:
+        logit_source (torch.Tensor): ``F_s`` logits of the source batch ``B^SE U B^SR``.
+        label_source (torch.Tensor): matching 0/1 labels (1 for ``B^SE``).
+        logit_target (torch.Tensor): ``F_s`` logits of the target batch ``B^TR U B^TL``.
+        lambda_source, lambda_target (float): ``lambda^S_label,s`` and ``lambda^T_label,s``.
+    """
+    bce_source = F.binary_cross_entropy_with_logits(logit_source, label_source)
+    bce_target = F.binary_cross_entropy_with_logits(logit_target, torch.zeros_like(logit_target))
+    return lambda_source * bce_source + lambda_target * bce_target
+
+
+def frame_time_label_loss(logit: torch.Tensor, time_label: torch.Tensor) -> torch.Tensor:
+    """Frame time-label loss ``L_label,f`` of Eq. (A.5), without ``lambda_label,f``.
+
+    ``E_S[BCE(y_t, F_f(z_t))]`` on source frames only, with the soft targets ``y_t`` of
+    :func:`time_labels`; BCE on logits.
+    """
+    return F.binary_cross_entropy_with_logits(logit, time_label)
+
+
+def time_labels(
+    step_count: torch.Tensor,
+    episode_length: torch.Tensor,
+    expert: bool | torch.Tensor = True,
+) -> torch.Tensor:
+    """Frame time labels ``y_t`` of §4.3: ``(t / H + 1) / 2`` for expert frames, ``0`` otherwise.
+
+    Args:
+        step_count (torch.Tensor): ``t``, the step of the frame within its episode (``0`` at
+            the reset frame, as written by TorchRL's ``StepCounter``).
+        episode_length (torch.Tensor): ``H`` of the episode the frame comes from.
+        expert (bool or torch.Tensor, optional): whether each frame comes from ``B^SE``.
+
+    Returns:
+        float32 labels broadcast from the inputs: in ``[0.5, 1]`` for expert frames.
+    """
+    t = step_count.to(torch.float32)
+    y = (t / episode_length.to(torch.float32) + 1) / 2
+    if isinstance(expert, bool):
+        return y if expert else torch.zeros_like(y)
+    return torch.where(expert, y, torch.zeros_like(y))
+
+
+def diffil_reward(
+    seq_logit: torch.Tensor,
+    frame_logit: torch.Tensor | None = None,
+    eps: float = 1e-12,
+) -> torch.Tensor:
+    """DIFF-IL reward of Eq. (A.6): ``R_t = -log(1 - F_s(z_seq) * F_f(z) + eps)``.
+
+    Args:
+        seq_logit (torch.Tensor): logit of ``F_s(z_seq,t+1)``.
+        frame_logit (torch.Tensor, optional): logit of ``F_f`` on the frame feature; ``None``
+            drops the frame label (the 'W/O F_label,f' and 'Seq. Mapping Only' ablations):
+            ``R_t = -log(1 - F_s + eps)``.
+        eps (float, optional): the appendix's ``1e-12``.
+    """
+    label = torch.sigmoid(seq_logit)
+    if frame_logit is not None:
+        label = label * torch.sigmoid(frame_logit)
+    return -torch.log(1 - label + eps)
+
+
+# -----------------------------------------------------------------------------------------
+# The loss module
+# -----------------------------------------------------------------------------------------
+#: Constructor switches of the paper's ablations (§5.4 "Component Evaluation").
+METHODS: dict[str, dict[str, bool]] = {
+    "diffil": {},
+    "no_seq_wgan": {"use_seq_wgan": False},  # 'W/O WGAN (Seq.)'
+    "no_frame_label": {"use_frame_label": False},  # 'W/O F_label,f'
+    "seq_only": {"sequence_only": True},  # 'Seq. Mapping Only'
+}
+
+_BUFFERS = ("source_expert", "source_random", "target_random", "target_learner")
+
+
+def _frozen_call(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """Calls ``module`` with detached parameters and copied buffers.
+
+    Gradients flow to ``x`` but never into the module's parameters, and BatchNorm running
+    statistics are left untouched: the generator's view of a critic.
+    """
+    params = {name: p.detach() for name, p in module.named_parameters()}
+    buffers = {name: b.clone() for name, b in module.named_buffers()}
+    return torch.func.functional_call(module, (params, buffers), (x,))
+
+
+class _Features(NamedTuple):
+    frame: torch.Tensor  # z_t, [N, D]; rows ordered SE, SR, TR, TL
+    seq: torch.Tensor  # z_seq,t, [N, L * D]
+    pixels: torch.Tensor  # o_t, uint8 [N, 3, H, W]
+    sizes: tuple[int, int, int, int]  # rows per buffer
+
+    @property
+    def n_source(self) -> int:
+        return self.sizes[0] + self.sizes[1]
+
+
+class DIFFILLoss(LossModule):
+    """The DIFF-IL model losses (paper §4, Appendix A.1).
+
+    Trains the encoder ``p``, decoders ``q^S, q^T``, WGAN critics ``D_f, D_s`` and label nets
+    ``F_f, F_s`` of a :class:`~torchrl_diffil.modules.DIFFILModels` from a batch drawn from
+    the four buffers. Source batch = ``B^SE U B^SR``, target batch = ``B^TR U B^TL``.
+
+    Who trains what (DESIGN §5), enforced by the gradient routing:
+
+    * ``loss_critic`` (Eq. A.1 with GP) trains only ``D_f``, ``D_s``: it sees detached
+      features.
+    * ``loss_generator`` (Eq. A.2), ``loss_reconstruction`` and ``loss_consistency`` (Eq. A.3),
+      ``loss_label_seq`` (Eq. A.4) train ``p``, ``q^S``, ``q^T``, ``F_s``. The generator term
+      calls the critics with detached parameters (and copied BatchNorm buffers), so it sends
+      no gradient into them.
+    * ``loss_label_frame`` (Eq. A.5) trains only ``F_f``, on stop-gradient features.
+
+    Hence the sum of all ``loss_*`` entries of :meth:`forward` is a valid single objective:
+    each parameter group receives only its own gradients. For the paper's 5:1 schedule, call
+    :meth:`critic_loss` every model step (features under ``torch.no_grad()``, the cheap path)
+    and :meth:`generator_loss` every fifth step, with separate optimizers over
+    ``models.critic_parameters()``, ``models.generator_parameters()`` and
+    ``models.frame_label_parameters()``.
+
+    Weighting (Eqs. A.1-A.5), with ``(w_f, w_s) = (alpha, 1 - alpha)``:
+
+    * ``loss_critic = lambda_disc * (w_f L_disc,f + w_s L_disc,s) + lambda_gp * (w_f GP_f + w_s GP_s)``
+    * ``loss_generator = lambda_gen * (w_f L_gen,f + w_s L_gen,s)`` (the text's
+      ``lambda_gen L_disc`` read as ``lambda_gen L_gen``)
+    * ``loss_reconstruction = lambda_recon * sum_d MSE``, ``loss_consistency = lambda_fcon * sum_d MSE``
+    * ``loss_label_seq = lambda^S * BCE_S + lambda^T * BCE_T``, ``loss_label_frame = lambda_label_frame * BCE``
+
+    BatchNorm: each critic and label net is called once on the rows of all four buffers
+    together, so source and target features share normalisation statistics (normalising each
+    domain separately would erase the mean shift the critic must see). The frame label loss
+    uses the source rows only; the target rows are there for the statistics (the running
+    statistics used at reward time then cover target-learner features) and the diagnostics.
+
+    Args:
+        models (DIFFILModels): the networks.
+
+    Keyword Args:
+        lambda_disc (float): ``lambda_disc``. Defaults to ``1``.
+        lambda_gen (float): ``lambda_gen``. Defaults to ``1`` (configs override per task).
+        lambda_recon (float): ``lambda_recon``. Defaults to ``0.5``.
+        lambda_fcon (float): ``lambda_fcon``. Defaults to ``1``.
+        lambda_gp (float): ``lambda_gp``. Defaults to ``10``.
+        alpha (float): frame/sequence WGAN balance. Defaults to ``0.5``.
+        lambda_label_seq_source (float): ``lambda^S_label,s``. Defaults to ``10``.
+        lambda_label_seq_target (float): ``lambda^T_label,s``. Defaults to ``1e-3``.
+        lambda_label_frame (float): ``lambda_label,f``. Defaults to ``10``.
+        use_seq_wgan (bool): ``False`` is 'W/O WGAN (Seq.)': no ``L_disc,s``, ``L_gen,s``,
+            ``GP_s``; the frame terms then carry the whole WGAN weight (``w_f = 1``, our
+            reading: dropping the sequence term should not also rescale ``lambda_disc``,
+            ``lambda_gen`` by ``alpha``). Defaults to ``True``.
+        use_frame_label (bool): ``False`` is 'W/O F_label,f': no ``loss_label_frame``; the
+            reward uses the sequence label only. Defaults to ``True``.
+        sequence_only (bool): ``True`` is 'Seq. Mapping Only': WGAN on sequences only
+            (``w_s = 1``, no ``L_disc,f``, ``L_gen,f``, ``GP_f``) and no frame label;
+            reconstruction and consistency stay per-frame (the encoder is still per-frame, and
+            an encoder without them would be unconstrained). Defaults to ``False``.
+
+    Input: a tensordict with one sub-tensordict per buffer (keys ``source_expert``,
+    ``source_random``, ``target_random``, ``target_learner``), each holding ``pixels_seq``,
+    uint8 ``[B, L, 3, H, W]`` (frames ``t-L+1 .. t``). ``source_expert`` also holds
+    ``step_count`` (``t``) and ``episode_length`` (``H``) for the time labels. The frame
+    ``o_t`` is the last frame of ``pixels_seq`` and ``z_t`` the last per-frame feature of the
+    sequence, so one encoder pass gives both and they are consistent; a ``pixels`` entry is
+    not read. The input is not modified.
+
+    Outputs: ``loss_*`` scalars and detached diagnostics: ``wasserstein_frame``,
+    ``wasserstein_seq`` (critic estimates, positive when the domains are separated),
+    ``gradient_penalty`` (combined, before ``lambda_gp``), ``acc_seq_<buffer>`` (accuracy of
+    ``F_s`` with threshold 0.5) and ``frame_label_<buffer>`` (mean ``sigmoid(F_f)``).
+    Terms switched off by an ablation are absent.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_diffil.modules import make_diffil_models
+        >>> from torchrl_diffil.objectives import DIFFILLoss
+        >>> _ = torch.manual_seed(0)
+        >>> models = make_diffil_models(image_size=32)
+        >>> loss_fn = DIFFILLoss(models)
+        >>> def buffer(b=4):
+        ...     return TensorDict(
+        ...         pixels_seq=torch.randint(0, 256, (b, 4, 3, 32, 32), dtype=torch.uint8),
+        ...         step_count=torch.randint(0, 50, (b, 1)),
+        ...         episode_length=torch.full((b, 1), 50),
+        ...         batch_size=[b],
+        ...     )
+        >>> td = TensorDict(
+        ...     source_expert=buffer(), source_random=buffer(),
+        ...     target_random=buffer(), target_learner=buffer(), batch_size=[],
+        ... )
+        >>> losses = loss_fn(td)
+        >>> sum(v for k, v in losses.items() if k.startswith("loss_")).backward()
+        >>> sorted(k for k in losses.keys() if k.startswith("loss_"))
+        ['loss_consistency', 'loss_critic', 'loss_generator', 'loss_label_frame', 'loss_label_seq', 'loss_reconstruction']
+        >>> loss_fn.critic_loss(td)["loss_critic"].requires_grad
+        True
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys.
+
+        Attributes:
+            source_expert (NestedKey): sub-tensordict of ``B^SE`` samples.
+                Defaults to ``"source_expert"``.
+            source_random (NestedKey): sub-tensordict of ``B^SR`` samples.
+                Defaults to ``"source_random"``.
+            target_random (NestedKey): sub-tensordict of ``B^TR`` samples.
+                Defaults to ``"target_random"``.
+            target_learner (NestedKey): sub-tensordict of ``B^TL`` samples.
+                Defaults to ``"target_learner"``.
+            pixels_seq (NestedKey): uint8 frame sequence ``[B, L, 3, H, W]`` inside each
+                sub-tensordict. Defaults to ``"pixels_seq"``.
+            step_count (NestedKey): ``t`` inside ``source_expert``. Defaults to ``"step_count"``.
+            episode_length (NestedKey): ``H`` inside ``source_expert``.
+                Defaults to ``"episode_length"``.
+        """
+
+        source_expert: NestedKey = "source_expert"
+        source_random: NestedKey = "source_random"
+        target_random: NestedKey = "target_random"
+        target_learner: NestedKey = "target_learner"
+        pixels_seq: NestedKey = "pixels_seq"
+        step_count: NestedKey = "step_count"
+        episode_length: NestedKey = "episode_length"
+
+    tensor_keys: _AcceptedKeys
+    models: DIFFILModels
+
+    def __init__(
+        self,
+        models: DIFFILModels,
+        *,
+        lambda_disc: float = 1.0,
+        lambda_gen: float = 1.0,
+        lambda_recon: float = 0.5,
+        lambda_fcon: float = 1.0,
+        lambda_gp: float = 10.0,
+        alpha: float = 0.5,
+        lambda_label_seq_source: float = 10.0,
+        lambda_label_seq_target: float = 1e-3,
+        lambda_label_frame: float = 10.0,
+        use_seq_wgan: bool = True,
+        use_frame_label: bool = True,
+        sequence_only: bool = False,
+    ) -> None:
+        super().__init__()
+        if sequence_only and not use_seq_wgan:
+            raise ValueError("sequence_only=True needs the sequence WGAN (use_seq_wgan=True).")
+        if not 0.0 <= alpha <= 1.0:
+            raise ValueError(f"alpha must lie in [0, 1], got {alpha}.")
+        self.models = models
+        self.lambda_disc = lambda_disc
+        self.lambda_gen = lambda_gen
+        self.lambda_recon = lambda_recon
+        self.lambda_fcon = lambda_fcon
+        self.lambda_gp = lambda_gp
+        self.alpha = alpha
+        self.lambda_label_seq_source = lambda_label_seq_source
+        self.lambda_label_seq_target = lambda_label_seq_target
+        self.lambda_label_frame = lambda_label_frame
+        self.use_seq_wgan = use_seq_wgan
+        self.sequence_only = sequence_only
+        self.use_frame_label = use_frame_label and not sequence_only
+        self._in_keys = None
+        self._out_keys = None
+
+    @classmethod
+    def from_method(cls, name: str, models: DIFFILModels, **kwargs) -> DIFFILLoss:
+        """Builds the loss of a method of the paper's component ablation (§5.4).
+
+        ``name`` is one of :data:`METHODS`: ``"diffil"`` (full method), ``"no_seq_wgan"``
+        ('W/O WGAN (Seq.)'), ``"no_frame_label"`` ('W/O F_label,f'), ``"seq_only"``
+        ('Seq. Mapping Only'). ``kwargs`` are the loss weights.
+        """
+        if name not in METHODS:
+            raise ValueError(f"Unknown DIFF-IL method {name!r}; choose from {sorted(METHODS)}.")
+        return cls(models, **METHODS[name], **kwargs)
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def wgan_weights(self) -> tuple[float, float]:
+        """``(w_f, w_s)``, the weights of the frame and sequence WGAN terms."""
+        if self.sequence_only:
+            return 0.0, 1.0
+        if not self.use_seq_wgan:
+            return 1.0, 0.0
+        return self.alpha, 1.0 - self.alpha
+
+    @property
+    def in_keys(self):
+        if self._in_keys is None:
+            keys = self.tensor_keys
+            self._in_keys = [unravel_key((getattr(keys, b), keys.pixels_seq)) for b in _BUFFERS]
+            if self.use_frame_label:
+                self._in_keys += [
+                    unravel_key((keys.source_expert, keys.step_count)),
+                    unravel_key((keys.source_expert, keys.episode_length)),
+                ]
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, value):
+        self._in_keys = value
+
+    @property
+    def out_keys(self):
+        if self._out_keys is None:
+            keys = ["loss_critic", "loss_generator", "loss_reconstruction", "loss_consistency", "loss_label_seq"]
+            if self.use_frame_label:
+                keys.append("loss_label_frame")
+            self._out_keys = keys
+        return self._out_keys
+
+    @out_keys.setter
+    def out_keys(self, value):
+        self._out_keys = value
+
+    def set_keys(self, **kwargs) -> None:
+        super().set_keys(**kwargs)
+        self._in_keys = None
+
+    # --- helpers ---------------------------------------------------------------------------
+    def _mix(self, frame_term: torch.Tensor | None, seq_term: torch.Tensor | None) -> torch.Tensor:
+        """``w_f * frame_term + w_s * seq_term`` (the ``alpha`` mixing of Eqs. A.1, A.2, A.7)."""
+        w_f, w_s = self.wgan_weights
+        total = 0.0
+        if w_f:
+            total = total + w_f * frame_term
+        if w_s:
+            total = total + w_s * seq_term
+        return total
+
+    def _encode(self, tensordict: TensorDictBase) -> _Features:
+        keys = self.tensor_keys
+        models = self.models
+        expected = (models.seq_len, *models.encoder.image_shape)
+        seqs = []
+        for buffer in _BUFFERS:
+            pixels_seq = tensordict.get(unravel_key((getattr(keys, buffer), keys.pixels_seq)))
+            if pixels_seq.ndim < 5 or tuple(pixels_seq.shape[-4:]) != expected:
+                raise ValueError(
+                    f"{buffer}: expected {keys.pixels_seq!r} of shape [..., "
+                    f"{', '.join(map(str, expected))}], got {list(pixels_seq.shape)}."
+                )
+            seqs.append(pixels_seq.reshape(-1, *expected))
+        pixels_seq = torch.cat(seqs)
+        frame_features = models.encoder(pixels_seq)  # [N, L, D]
+        return _Features(
+            frame=frame_features[:, -1],
+            seq=concat_sequence_features(frame_features),
+            pixels=pixels_seq[:, -1],
+            sizes=tuple(s.shape[0] for s in seqs),
+        )
+
+    @staticmethod
+    def _pair(source: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pairs source and target rows for interpolation (random target rows if sizes differ)."""
+        if source.shape[0] != target.shape[0]:
+            target = target[torch.randint(target.shape[0], (source.shape[0],), device=target.device)]
+        return source, target
+
+    def _split(self, x: torch.Tensor, feats: _Features) -> tuple[torch.Tensor, ...]:
+        return x.split(feats.sizes)
+
+    # --- the three groups of terms ---------------------------------------------------------
+    def _critic_terms(self, feats: _Features) -> dict[str, torch.Tensor]:
+        w_f, w_s = self.wgan_weights
+        n_s = feats.n_source
+        out: dict[str, torch.Tensor] = {}
+        disc, gp = {"frame": None, "seq": None}, {"frame": None, "seq": None}
+        for name, weight, critic, z in (
+            ("frame", w_f, self.models.critic_frame, feats.frame),
+            ("seq", w_s, self.models.critic_seq, feats.seq),
+        ):
+            if not weight:
+                continue
+            z = z.detach()
+            scores = critic(z)
+            disc[name] = wgan_critic_loss(scores[:n_s], scores[n_s:])
+            gp[name] = gradient_penalty(critic, *self._pair(z[:n_s], z[n_s:]))
+            out[f"wasserstein_{name}"] = -disc[name].detach()
+        penalty = self._mix(gp["frame"], gp["seq"])
+        out["loss_critic"] = self.lambda_disc * self._mix(disc["frame"], disc["seq"]) + self.lambda_gp * penalty
+        out["gradient_penalty"] = penalty.detach()
+        return out
+
+    def _generator_terms(self, tensordict: TensorDictBase, feats: _Features) -> dict[str, torch.Tensor]:
+        models, keys = self.models, self.tensor_keys
+        w_f, w_s = self.wgan_weights
+        n_s = feats.n_source
+        out: dict[str, torch.Tensor] = {}
+
+        # Eq. (A.2): the encoder against critics it cannot change.
+        gen = {"frame": None, "seq": None}
+        for name, weight, critic, z in (
+            ("frame", w_f, models.critic_frame, feats.frame),
+            ("seq", w_s, models.critic_seq, feats.seq),
+        ):
+            if weight:
+                scores = _frozen_call(critic, z)
+                gen[name] = wgan_generator_loss(scores[:n_s], scores[n_s:])
+        out["loss_generator"] = self.lambda_gen * self._mix(gen["frame"], gen["seq"])
+
+        # Eq. (A.3): same-domain reconstruction and cross-domain feature consistency.
+        z_source, z_target = feats.frame[:n_s], feats.frame[n_s:]
+        images = models.encoder.preprocess(feats.pixels)
+        out["loss_reconstruction"] = self.lambda_recon * (
+            reconstruction_loss(models.decoder_source(z_source), images[:n_s])
+            + reconstruction_loss(models.decoder_target(z_target), images[n_s:])
+        )
+        cross_images = torch.cat([models.decoder_target(z_source), models.decoder_source(z_target)])
+        re_encoded = models.encoder.forward_preprocessed(cross_images)
+        out["loss_consistency"] = self.lambda_fcon * (
+            feature_consistency_loss(re_encoded[:n_s], z_source)
+            + feature_consistency_loss(re_encoded[n_s:], z_target)
+        )
+
+        # Eq. (A.4): sequence expertise labels, 1 for B^SE only.
+        n_se = feats.sizes[0]
+        seq_logit = models.label_seq(feats.seq)
+        seq_label = torch.zeros_like(seq_logit)
+        seq_label[:n_se] = 1.0
+        out["loss_label_seq"] = sequence_label_loss(
+            seq_logit[:n_s],
+            seq_label[:n_s],
+            seq_logit[n_s:],
+            self.lambda_label_seq_source,
+            self.lambda_label_seq_target,
+        )
+        correct = ((seq_logit.detach() > 0).float() == seq_label).float()
+        for buffer, acc in zip(_BUFFERS, self._split(correct, feats)):
+            out[f"acc_seq_{buffer}"] = acc.mean()
+
+        # Eq. (A.5): frame time labels on source frames; F_f sees stop-gradient features.
+        if self.use_frame_label:
+            frame_logit = models.label_frame(feats.frame.detach())
+            expert = tensordict.get(keys.source_expert)
+            y_expert = time_labels(
+                expert.get(keys.step_count).reshape(-1, 1),
+                expert.get(keys.episode_length).reshape(-1, 1),
+            )
+            if y_expert.shape[0] != n_se:
+                raise ValueError(
+                    f"source_expert: {y_expert.shape[0]} time labels for {n_se} sequences; "
+                    f"{keys.step_count!r} and {keys.episode_length!r} need one entry per sample."
+                )
+            y_source = torch.cat([y_expert, frame_logit.new_zeros(feats.sizes[1], 1)])
+            out["loss_label_frame"] = self.lambda_label_frame * frame_time_label_loss(
+                frame_logit[:n_s], y_source
+            )
+            prob = torch.sigmoid(frame_logit.detach())
+            for buffer, p in zip(_BUFFERS, self._split(prob, feats)):
+                out[f"frame_label_{buffer}"] = p.mean()
+        return out
+
+    # --- public entry points ---------------------------------------------------------------
+    def critic_loss(self, tensordict: TensorDictBase) -> TensorDict:
+        """Critic terms only (Eq. A.1 with GP), on features computed under ``torch.no_grad()``.
+
+        Returns ``loss_critic`` and the diagnostics ``wasserstein_frame``/``wasserstein_seq``
+        and ``gradient_penalty``. Gradients reach only ``D_f`` and ``D_s``.
+        """
+        with torch.no_grad():
+            feats = self._encode(tensordict)
+        return TensorDict(self._critic_terms(feats), batch_size=[])
+
+    def generator_loss(self, tensordict: TensorDictBase) -> TensorDict:
+        """Encoder-side terms (Eqs. A.2-A.5).
+
+        Returns ``loss_generator``, ``loss_reconstruction``, ``loss_consistency``,
+        ``loss_label_seq`` (training ``p``, ``q^S``, ``q^T``, ``F_s``), ``loss_label_frame``
+        (training ``F_f`` only) and the label diagnostics. No gradient reaches the critics.
+        """
+        feats = self._encode(tensordict)
+        return TensorDict(self._generator_terms(tensordict, feats), batch_size=[])
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """All terms from one encoder pass; the sum of the ``loss_*`` entries is a valid objective."""
+        feats = self._encode(tensordict)
+        out = self._critic_terms(feats)
+        out.update(self._generator_terms(tensordict, feats))
+        return TensorDict(out, batch_size=[])
