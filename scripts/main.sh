@@ -5,9 +5,4 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export MUJOCO_GL=${MUJOCO_GL:-egl} WANDB_MODE=${WANDB_MODE:-offline}
-if [ -f recipes/diffil.py ]; then
-  exec .venv/bin/python recipes/diffil.py "$@"
-else
-  # Until the DIFF-IL recipe lands: render the environment gallery.
-  exec .venv/bin/python -m torchrl_diffil.analysis.gallery --out docs/gallery.png "$@"
-fi
+exec .venv/bin/python recipes/diffil.py "$@"

@@ -178,3 +178,26 @@ def test_scripted_pendulum_expert_swings_up():
     env = make_env("pend", from_pixels=False, seed=0, episode=400)
     td = env.rollout(400, load_expert("pend"))
     assert td["next", "reward"][-100:].mean() > 0.8  # upright for the last 100 steps
+
+
+def test_bulk_relabel_of_a_frame_buffer_matches_the_reward_transform():
+    """B^TL relabelled once from per-frame features == DIFFILReward on gathered transitions,
+    including episode starts, episode ends and a FIFO that wrapped."""
+    from torchrl_diffil.modules import make_diffil_models
+    from torchrl_diffil.transforms import DIFFILReward
+    from torchrl_diffil.data import transitions_from_rollout
+
+    env = make_env("pend", seed=0, episode=9)
+    rows = transitions_from_rollout(env.rollout(40, break_when_any_done=False))
+    buf = FrameBuffer(capacity=25)
+    buf.extend(rows[:17])
+    buf.extend(rows[17:40])  # wrapped: the oldest stored row is mid-episode
+    models = make_diffil_models(32)
+    models.eval()
+    reward = DIFFILReward(models)
+    seq_idx, extra = buf.next_sequence_index()
+    frames = torch.cat([buf.data["pixels"], buf.data["next_pixels"][extra]])
+    bulk = reward.rewards_from_features(reward.encode_frames(frames), seq_idx)
+    direct = reward(buf.gather(torch.arange(len(buf))))["next", "reward"]
+    torch.testing.assert_close(bulk, direct, rtol=1e-4, atol=1e-5)
+    assert extra.numel() < len(buf) // 2  # most next frames are the following row's frame

@@ -5,6 +5,7 @@ defaults:
   - scenario: cs-to-pend
   - budget: quick
   - _self_
+  - override hydra/job_logging: stdout
 
 method: diffil            # diffil | no_seq_wgan | no_frame_label | seq_only
 seed: 0
