@@ -2,8 +2,8 @@
 
 Three numbers per env, measured in the same run, one process, random uniform actions:
 
-* ``torchrl_env``: ``make_env(env_id)`` stepped through TorchRL (``env.rand_step`` loop,
-  resets included): physics + ``MujocoRender`` + ``CatFrames`` + StepCounter + TensorDict work.
+* ``torchrl_env``: ``make_env(env_id)`` stepped through TorchRL (``env.rollout`` with a
+  uniform random policy, auto-resets included, as the dataset collection runs it): physics + ``MujocoRender`` + ``CatFrames`` + StepCounter + TensorDict work.
 * ``raw_loop``: the same back-end physics step + a persistent ``mujoco.Renderer`` with the
   same flags (shadows/reflections/skybox off), numpy only: the ceiling of what we can reach.
 * ``default_render``: the same physics with the stock render path: dm_control's
@@ -27,6 +27,7 @@ import torch
 
 from torchrl_diffil.envs import ENV_SPECS, make_backend, make_env
 from torchrl_diffil.envs.backends import DMCBackend
+from torchrl_diffil.modules.sac import make_random_policy
 
 
 def _raw_loop(env_id: str, steps: int, flags_off: bool) -> float:
@@ -64,14 +65,10 @@ def _raw_loop(env_id: str, steps: int, flags_off: bool) -> float:
 
 def _torchrl_env(env_id: str, steps: int) -> float:
     env = make_env(env_id, seed=0, episode="random")
-    td = env.reset()
-    td = env.rand_step(td)
+    policy = make_random_policy(env.action_spec)
+    env.rollout(3, policy)
     t0 = time.perf_counter()
-    for _ in range(steps):
-        td = env.rand_step(td)
-        td = env.step_mdp(td)
-        if td["done"].any():
-            td = env.reset()
+    env.rollout(steps, policy, break_when_any_done=False)  # auto-resets, as collectors do
     rate = steps / (time.perf_counter() - t0)
     env.close()
     return rate

@@ -24,11 +24,6 @@ def _run(args, timeout=600, **kw):
 
 
 @pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    return tmp_path_factory.mktemp("datasets")
-
-
-@pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory, data_dir):
     out = tmp_path_factory.mktemp("run") / "smoke"
     res = _run([*TINY, f"out_dir={out}", f"data_dir={data_dir}"])

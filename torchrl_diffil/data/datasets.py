@@ -61,6 +61,10 @@ def collect_transitions(env_id: str, policy, size: int, *, episode: str = "exper
     """
     env = make_env(env_id, seed=seed, episode=episode, image_size=image_size)
     H = ENV_SPECS[env_id].episode_length(episode)
+    if policy is None:
+        from ..modules.sac import make_random_policy
+
+        policy = make_random_policy(env.action_spec)
     torch.manual_seed(seed)
     chunks, n = [], 0
     bar = tqdm(total=size, disable=not progress, desc=desc or f"{env_id} {episode}", unit="frame")

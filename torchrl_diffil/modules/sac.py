@@ -13,7 +13,7 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
-__all__ = ["make_sac_actor", "make_sac_critic", "make_sac_loss", "SAC_HIDDEN"]
+__all__ = ["make_sac_actor", "make_sac_critic", "make_sac_loss", "make_random_policy", "SAC_HIDDEN"]
 
 SAC_HIDDEN = (256, 256)
 
@@ -54,3 +54,25 @@ def init_lazy(actor, obs_dim: int, action_spec) -> None:
 
     with torch.no_grad():
         actor(TensorDict({"observation": torch.zeros(1, obs_dim)}, [1]))
+
+
+class UniformRandomPolicy(nn.Module):
+    """Uniform random actions in the box of ``action_spec`` (the paper's random policies).
+
+    Cheaper than letting TorchRL draw from the spec (``Composite.rand`` costs ~0.4 ms per
+    step here, a third of a rendered step): one ``torch.rand`` per call.
+    """
+
+    def __init__(self, action_spec: Bounded):
+        super().__init__()
+        self.register_buffer("low", action_spec.space.low.clone())
+        self.register_buffer("high", action_spec.space.high.clone())
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        shape = (*observation.shape[:-1], *self.low.shape)
+        return self.low + (self.high - self.low) * torch.rand(shape, device=self.low.device)
+
+
+def make_random_policy(action_spec: Bounded, obs_key="observation") -> TensorDictModule:
+    """:class:`UniformRandomPolicy` as a ``TensorDictModule`` ``obs_key -> action``."""
+    return TensorDictModule(UniformRandomPolicy(action_spec), in_keys=[obs_key], out_keys=["action"])

@@ -1,0 +1,94 @@
+"""Failure handling: non-finite losses stop the run and keep the last good checkpoint; files
+that are not ours fail to load cleanly."""
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_diffil.trainers.common import atomic_save, safe_load
+from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
+from torchrl_diffil.trainers.diffil import DIFFILTrainer, NonFiniteError
+
+
+def _cfg(tmp_path, data_dir, epochs=1, **kw):
+    return DIFFILRunConfig(
+        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5,
+                                model_batch_size=8, rl_train_num=5),
+        budget=BudgetConfig(name="smoke", epochs=epochs, dataset_size=300, tl_buffer_size=1000,
+                            tl_init_size=200, env_steps_per_epoch=50, eval_episodes=1),
+        out_dir=str(tmp_path / "run"), data_dir=str(data_dir), progress=False, rl_batch_size=32, **kw)
+
+
+def test_nan_loss_stops_with_its_name_and_keeps_checkpoint(tmp_path, data_dir, monkeypatch):
+    cfg = _cfg(tmp_path, data_dir)
+    trainer = DIFFILTrainer(cfg, cfg.out_dir)
+    trainer.run()  # epoch 1: a good checkpoint
+    good = (tmp_path / "run" / "checkpoint.pt").read_bytes()
+    cfg.budget.epochs = 2
+    real = trainer.loss.generator_loss
+
+    def poisoned(td):
+        out = real(td)
+        out["loss_reconstruction"] = out["loss_reconstruction"] * float("nan")
+        return out
+
+    monkeypatch.setattr(trainer.loss, "generator_loss", poisoned)
+    with pytest.raises(NonFiniteError, match="loss_reconstruction.*epoch 1"):
+        trainer.run()
+    assert (tmp_path / "run" / "checkpoint.pt").read_bytes() == good
+    assert int(safe_load(tmp_path / "run" / "checkpoint.pt")["epoch"]) == 1
+
+
+def test_skip_mode_skips_non_finite_steps(tmp_path, data_dir, monkeypatch):
+    cfg = _cfg(tmp_path, data_dir, on_nan="skip")
+    trainer = DIFFILTrainer(cfg, cfg.out_dir)
+    real = trainer.loss.critic_loss
+    before = [p.detach().clone() for p in trainer.models.critic_parameters()]
+
+    def poisoned(td):
+        out = real(td)
+        out["loss_critic"] = out["loss_critic"] * float("inf")
+        return out
+
+    monkeypatch.setattr(trainer.loss, "critic_loss", poisoned)
+    trainer._fill_initial_tl()
+    trainer.model_phase()
+    after = list(trainer.models.critic_parameters())
+    assert all(torch.equal(a, b) for a, b in zip(before, after))  # no step was taken
+
+
+class Foreign:  # an arbitrary pickled object: weights_only loading must refuse it
+    pass
+
+
+def test_loading_a_foreign_file_fails_cleanly(tmp_path):
+    bad = tmp_path / "foreign.pt"
+    torch.save({"obj": Foreign()}, bad)
+    with pytest.raises(ValueError, match="foreign.pt.*not a valid"):
+        safe_load(bad)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="junk.pt"):
+        safe_load(junk)
+
+
+def test_atomic_save_keeps_the_old_file_when_a_write_fails(tmp_path):
+    path = tmp_path / "ck.pt"
+    atomic_save({"a": torch.ones(2)}, path)
+
+    class Unpicklable:
+        def __reduce__(self):
+            raise RuntimeError("boom mid-write")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        atomic_save({"a": Unpicklable()}, path)
+    assert torch.equal(safe_load(path)["a"], torch.ones(2))
+    assert [p.name for p in tmp_path.iterdir()] == ["ck.pt"]  # no temp file left behind
+
+
+def test_resume_from_a_corrupt_checkpoint_names_it(tmp_path, data_dir):
+    cfg = _cfg(tmp_path, data_dir, resume=True)
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(b"\x00" * 100)
+    trainer = DIFFILTrainer(cfg, cfg.out_dir)
+    with pytest.raises(ValueError, match="checkpoint.pt"):
+        trainer.run()
