@@ -25,17 +25,6 @@ FRAME_LABELS = [f"frame_label_{b}" for b in BUFFERS]
 NETS = ("encoder", "decoder_source", "decoder_target", "critic_frame", "critic_seq", "label_frame", "label_seq")
 
 
-@pytest.fixture(autouse=True)
-def _seed_and_threads():
-    # One thread: on this 2-core machine torch's thread pool slows down >10x as soon as
-    # another process is busy.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _buffer(b=4, H=50):
     return TensorDict(
         pixels_seq=torch.randint(0, 256, (b, 4, 3, SIZE, SIZE), dtype=torch.uint8),

@@ -14,17 +14,6 @@ from torchrl_diffil.modules import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _seed_and_threads():
-    # One thread: on this 2-core machine torch's thread pool slows down >10x as soon as
-    # another process is busy.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _pixels(*shape):
     return torch.randint(0, 256, shape, dtype=torch.uint8)
 
