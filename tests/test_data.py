@@ -201,3 +201,18 @@ def test_bulk_relabel_of_a_frame_buffer_matches_the_reward_transform():
     direct = reward(buf.gather(torch.arange(len(buf))))["next", "reward"]
     torch.testing.assert_close(bulk, direct, rtol=1e-4, atol=1e-5)
     assert extra.numel() < len(buf) // 2  # most next frames are the following row's frame
+
+
+def test_fast_deterministic_expert_matches_the_actor():
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    shipped = [p.stem for p in EXPERTS_DIR.glob("*.pt")]
+    if not shipped:
+        pytest.skip("no SAC expert shipped")
+    env_id = shipped[0]
+    env = make_env(env_id, from_pixels=False, seed=0, episode=20)
+    td = env.rollout(20)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        slow = load_expert(env_id, deterministic=False)(td.clone())["action"]
+        fast = load_expert(env_id)(td.clone())["action"]
+    torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)

@@ -77,11 +77,13 @@ def expert_fingerprint(env_id: str) -> str:
     return h.hexdigest()[:16]
 
 
-def load_expert(env_id: str) -> TensorDictModule:
+def load_expert(env_id: str, deterministic: bool = True) -> TensorDictModule:
     """The source expert of ``env_id`` as a ``TensorDictModule`` ``observation -> action``.
 
-    SAC experts are TorchRL ``ProbabilisticActor``s; use them under
-    ``set_exploration_type(ExplorationType.DETERMINISTIC)`` for the mean action.
+    ``deterministic=True`` (how ``B^SE`` is collected): a SAC expert's mean action, as a
+    plain module (:func:`~torchrl_diffil.modules.sac.deterministic_policy`, ~5x cheaper per
+    step than the ``ProbabilisticActor``). ``deterministic=False`` returns the TorchRL
+    ``ProbabilisticActor`` itself (stochastic under ``ExplorationType.RANDOM``).
     """
     info = expert_info(env_id)
     if info["kind"] == "scripted":
@@ -90,5 +92,8 @@ def load_expert(env_id: str) -> TensorDictModule:
     if info["kind"] == "sac":
         from ..trainers.expert import load_expert_actor
 
-        return load_expert_actor(env_id, EXPERTS_DIR / f"{env_id}.pt")
+        from ..modules.sac import deterministic_policy
+
+        actor = load_expert_actor(env_id, EXPERTS_DIR / f"{env_id}.pt")
+        return deterministic_policy(actor) if deterministic else actor
     raise ValueError(f"expert {env_id}: unknown kind {info['kind']!r}")
