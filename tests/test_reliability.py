@@ -92,3 +92,57 @@ def test_resume_from_a_corrupt_checkpoint_names_it(tmp_path, data_dir):
     trainer = DIFFILTrainer(cfg, cfg.out_dir)
     with pytest.raises(ValueError, match="checkpoint.pt"):
         trainer.run()
+
+
+def test_full_disk_at_checkpoint_write_names_the_path(tmp_path, monkeypatch):
+    import errno
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(torch, "save", full)
+    with pytest.raises(OSError, match=r"could not write checkpoint .*ck\.pt.*No space left"):
+        atomic_save({"a": torch.ones(1)}, tmp_path / "ck.pt")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_dm_control_physics_error_becomes_a_truncation(monkeypatch):
+    import numpy as np
+    from dm_control.rl.control import PhysicsError
+
+    from torchrl_diffil.envs import make_env
+
+    env = make_env("cheetah", seed=0, episode=20, from_pixels=False)
+    backend = env.base_env.backend
+    td = env.reset()
+
+    def diverge(n):
+        raise PhysicsError("Physics state is invalid. Warning(s) raised: mjWARN_BADQACC")
+
+    monkeypatch.setattr(backend._physics, "step", diverge)
+    td = env.rand_step(td)
+    assert td["next", "truncated"].item() and not td["next", "terminated"].item()
+    assert env.base_env.physics_failures == 1
+    monkeypatch.undo()
+    td = env.reset()  # the next episode starts normally
+    assert np.isfinite(td["observation"].numpy()).all()
+
+
+def test_gymnasium_nan_state_becomes_a_truncation(monkeypatch):
+    import numpy as np
+
+    from torchrl_diffil.envs import make_env
+
+    env = make_env("idp", seed=0, episode=20, from_pixels=False)
+    gym_env = env.base_env.backend._env
+    real = gym_env.step
+
+    def nan_step(action):
+        obs, *rest = real(action)
+        return (np.full_like(obs, np.nan), *rest)
+
+    td = env.reset()
+    monkeypatch.setattr(gym_env, "step", nan_step)
+    td = env.rand_step(td)
+    assert td["next", "truncated"].item()
+    assert torch.isfinite(td["next", "observation"]).all()  # the last finite state is kept

@@ -36,6 +36,10 @@ def atomic_save(obj, path: str | Path) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as err:  # full disk, permissions: name the file we could not write
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise OSError(err.errno, f"could not write checkpoint {path}: {err.strerror or err}") from err
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
