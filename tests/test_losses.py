@@ -368,3 +368,27 @@ def test_critic_separates_domains_and_generator_closes_the_gap():
         history.append(sum(estimates()))
     assert history[-1] < 0.8 * history[0], history
     assert all(later < earlier for earlier, later in zip(history, history[1:])), history
+
+
+def test_numeric_shortcuts_keep_the_losses():
+    """channels_last gives the same losses (float rounding); bf16 autocast stays close."""
+    from tensordict import TensorDict
+
+    def batch(b=6):
+        return TensorDict(pixels_seq=torch.randint(0, 256, (b, 4, 3, 32, 32), dtype=torch.uint8),
+                          step_count=torch.randint(0, 50, (b, 1)), episode_length=torch.full((b, 1), 50),
+                          batch_size=[b])
+
+    td = TensorDict({k: batch() for k in BUFFERS}, batch_size=[])
+    results = {}
+    for name, cl, bf16 in [("fp32", False, False), ("channels_last", True, False), ("bf16", True, True)]:
+        torch.manual_seed(0)
+        models = make_diffil_models(SIZE, channels_last=cl)
+        loss = DIFFILLoss(models)
+        torch.manual_seed(1)  # same GP interpolation draws
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            out = loss(td)
+        results[name] = {k: float(v) for k, v in out.items() if k.startswith("loss_")}
+    for k, v in results["fp32"].items():
+        assert results["channels_last"][k] == pytest.approx(v, rel=1e-4, abs=1e-5), k
+        assert results["bf16"][k] == pytest.approx(v, rel=0.1, abs=0.05), k

@@ -21,6 +21,8 @@ data_dir: null            # null: $TORCHRL_DIFFIL_DATA or ~/.cache/torchrl_diffi
 logger: csv               # csv | wandb (offline works: WANDB_MODE=offline) | none
 resume: false
 progress: true
+channels_last: true       # CNN memory format: same numbers, faster on CPU
+bf16: false               # opt-in bf16 autocast for the CNNs (changes numerics slightly)
 threads_model: 2
 threads_rl: 1
 on_nan: stop              # stop | skip

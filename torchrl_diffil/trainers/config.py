@@ -76,6 +76,8 @@ class DIFFILRunConfig:
     logger: str = "csv"
     resume: bool = False
     progress: bool = True
+    channels_last: bool = True
+    bf16: bool = False
     threads_model: int = 2
     threads_rl: int = 1
     on_nan: str = "stop"

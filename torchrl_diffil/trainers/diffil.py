@@ -75,7 +75,8 @@ class DIFFILTrainer:
         }
         self.buffers["target_learner"] = FrameBuffer(capacity=b.tl_buffer_size)
         # --- models and losses -------------------------------------------------------------------
-        self.models = make_diffil_models(self.image_size).to(self.device)
+        # channels_last: same numbers (to float rounding, tested), ~1.5-2x faster CNNs on CPU.
+        self.models = make_diffil_models(self.image_size, channels_last=cfg.channels_last).to(self.device)
         self.loss = DIFFILLoss.from_method(
             cfg.method, self.models, lambda_disc=s.lambda_disc, lambda_gen=s.lambda_gen,
             lambda_recon=s.lambda_recon, lambda_fcon=s.lambda_fcon, lambda_gp=s.lambda_gp, alpha=s.alpha,
@@ -143,6 +144,10 @@ class DIFFILTrainer:
             return False
         return True
 
+    def _autocast(self):
+        """bf16 autocast for the CNN work when ``bf16=true`` (opt-in: it changes the numerics)."""
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.bf16)
+
     def model_phase(self) -> dict:
         s = self.cfg.scenario
         n = self.cfg.critic_steps_per_generator_step
@@ -150,13 +155,15 @@ class DIFFILTrainer:
         self.models.train()
         for k in range(1, s.model_train_num + 1):
             td = self.model_batch()
-            out = self.loss.critic_loss(td)
+            with self._autocast():
+                out = self.loss.critic_loss(td)
             if self._check_finite(out, "critic_loss"):
                 self.opt_critic.zero_grad(set_to_none=True)
                 out["loss_critic"].backward()
                 self.opt_critic.step()
             if k % n == 0:
-                gen = self.loss.generator_loss(td)
+                with self._autocast():
+                    gen = self.loss.generator_loss(td)
                 if self._check_finite(gen, "generator_loss"):
                     total = sum(v for key, v in gen.items() if key.startswith("loss_"))
                     self.opt_generator.zero_grad(set_to_none=True)
@@ -178,7 +185,8 @@ class DIFFILTrainer:
         seq_idx, extra_rows = buf.next_sequence_index()
         data = buf.data
         frames = torch.cat([data["pixels"], data["next_pixels"][extra_rows]])
-        feats = self.reward.encode_frames(frames.to(self.device))
+        with self._autocast():
+            feats = self.reward.encode_frames(frames.to(self.device)).float()
         frame_idx = None
         if self.cfg.reward_frame_index == "current":
             frame_idx = torch.arange(len(buf))
