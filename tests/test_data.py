@@ -216,3 +216,20 @@ def test_fast_deterministic_expert_matches_the_actor():
         slow = load_expert(env_id, deterministic=False)(td.clone())["action"]
         fast = load_expert(env_id)(td.clone())["action"]
     torch.testing.assert_close(fast, slow, atol=1e-5, rtol=1e-5)
+
+
+def test_concurrent_builds_share_one_dataset(tmp_path):
+    """Two processes asking for the same dataset: one builds, the other waits and reuses it."""
+    import subprocess
+    import sys
+
+    code = ("import torchrl_diffil, torch; torch.set_num_threads(1);"
+            "from torchrl_diffil.data import load_or_build_dataset as f;"
+            f"b = f('pend', 'random', size=120, seed=5, data_dir={str(tmp_path)!r}, progress=False);"
+            "print(int(b.data['pixels'].sum()))")
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [o[1][-500:] for o in outs]
+    assert outs[0][0].split()[-1] == outs[1][0].split()[-1]
+    assert len([d for d in tmp_path.iterdir() if d.is_dir()]) == 1

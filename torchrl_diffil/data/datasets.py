@@ -16,6 +16,7 @@ Data directory: ``$TORCHRL_DIFFIL_DATA`` or ``~/.cache/torchrl_diffil/datasets``
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -144,7 +145,7 @@ def load_or_build_dataset(env_id: str, policy_name: str, *, size: int = 50_000, 
         policy_name: ``"expert"`` (the shipped source expert of ``env_id``, episodes of the
             expert length) or ``"random"`` (uniform actions, random episode length).
     """
-    from .experts import expert_fingerprint, load_expert
+    from .experts import expert_fingerprint
 
     env_id = check_env_id(env_id)
     if policy_name not in ("expert", "random"):
@@ -159,6 +160,27 @@ def load_or_build_dataset(env_id: str, policy_name: str, *, size: int = 50_000, 
     }
     root = Path(data_dir) if data_dir is not None else default_data_dir()
     path = root / f"{env_id}_{policy_name}_{size}_s{seed}_{image_size}px"
+    root.mkdir(parents=True, exist_ok=True)
+    # Jobs of a sweep share datasets: one builds, the others wait and then reuse it.
+    with _locked(root / f".{path.name}.lock"):
+        return _load_or_build(path, env_id, policy_name, size, seed, image_size, expect, progress)
+
+
+@contextlib.contextmanager
+def _locked(lock_path: Path):
+    import fcntl
+
+    with open(lock_path, "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _load_or_build(path, env_id, policy_name, size, seed, image_size, expect, progress) -> FrameBuffer:
+    from .experts import load_expert
+
     if path.exists():
         try:
             return FrameBuffer(data=load_dataset(path, expect))

@@ -1,0 +1,348 @@
+"""Multi-seed reports of DIFF-IL runs: a Table-1-style markdown table and learning curves.
+
+``python recipes/report.py <runs...> --out <dir>`` (or :func:`write_report`) searches the
+given paths for ``metrics.json`` files written by ``recipes/diffil.py``, groups the runs by
+(scenario, method) as recorded **in** ``metrics.json`` (never from the path), and writes
+
+* ``report.md``: the table, a per-run table, notes and links to the curves;
+* ``table.md``: the table alone; ``summary.json``: every number of the table;
+* ``curves/<scenario>.png``: evaluation return against learner env steps, one line per
+  method (mean over seeds, shaded ± std band), the paper's final DIFF-IL / ablation number
+  and the shipped target expert for reference.
+
+What a cell is (paper §5, Table 1): for each run, the mean of its last ``last`` (10)
+evaluation episodes (``eval_returns[-10:]``, all evaluation episodes in order); then the mean
+± std over the seeds of that (scenario, method). The std is the population std (``ddof=0``,
+numpy's default; 0 for one seed) — the paper does not say which it uses. For MuJoCo targets
+(Cheetah, Walker, Hopper) the table and curves show the return divided by the episode
+length (the mean forward velocity per step), which is what Table 1's 0-5 values look like
+(DESIGN §5); they are marked †. A run found twice (same scenario, method and seed, e.g. a
+copied directory) is counted once, keeping the copy with the most epochs, with a warning.
+"""
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..envs import ENV_SPECS, PAPER_RESULTS, SCENARIOS
+
+__all__ = ["find_runs", "run_value", "uses_per_step", "summarize", "markdown_table", "runs_table",
+           "plot_scenario_curves", "write_report", "CellSummary", "OUR_METHODS", "PAPER_BASELINES",
+           "CURVE_SIZE"]
+
+#: our methods in table order (``recipes/diffil.py method=...``)
+OUR_METHODS = ("diffil", "no_seq_wgan", "no_frame_label", "seq_only")
+#: the other methods of the paper's Table 1 (paper numbers only)
+PAPER_BASELINES = ("d3il", "degail", "gwil", "tpil")
+METHOD_LABELS = {"diffil": "DIFF-IL", "no_seq_wgan": "W/O WGAN (Seq.)", "no_frame_label": "W/O F_label,f",
+                 "seq_only": "Seq. Mapping Only", "d3il": "D3IL", "degail": "DeGAIL", "gwil": "GWIL",
+                 "tpil": "TPIL"}
+CURVE_SIZE = (900, 540)  # PNG pixels (width, height) at dpi 100
+_REQUIRED = ("scenario", "method", "seed", "eval_returns", "history")
+
+
+def scenario_title(scenario: str) -> str:
+    s, t = SCENARIOS[scenario]
+    return f"{ENV_SPECS[s].name}-to-{ENV_SPECS[t].name}"
+
+
+def uses_per_step(scenario: str) -> bool:
+    """MuJoCo targets are compared per step (return / episode length), as Table 1 appears to."""
+    return ENV_SPECS[SCENARIOS[scenario][1]].family == "mujoco"
+
+
+def _scale(scenario: str) -> float:
+    return 1.0 / ENV_SPECS[SCENARIOS[scenario][1]].expert_episode_length if uses_per_step(scenario) else 1.0
+
+
+# -------------------------------------------------------------------------------------------
+# Finding runs
+# -------------------------------------------------------------------------------------------
+def find_runs(paths, *, scenarios=None, methods=None) -> list[dict]:
+    """Every ``metrics.json`` under ``paths`` (files, run directories or trees), loaded.
+
+    Each returned dict is the metrics content plus ``"run_dir"``. Files that are not DIFF-IL
+    run metrics (other keys, unreadable JSON) are skipped with a warning. Duplicates of
+    (scenario, method, seed) are counted once (the copy with the most epochs done).
+    """
+    files: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_file():
+            files.append(p)
+        elif (p / "metrics.json").is_file():
+            files.append(p / "metrics.json")
+        elif p.is_dir():
+            files += sorted(p.rglob("metrics.json"))
+        else:
+            warnings.warn(f"{p}: no such file or directory", stacklevel=2)
+    runs: dict[tuple, dict] = {}
+    for f in dict.fromkeys(x.resolve() for x in files):
+        try:
+            m = json.loads(f.read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            warnings.warn(f"{f}: skipped, unreadable ({err})", stacklevel=2)
+            continue
+        if not isinstance(m, dict) or any(k not in m for k in _REQUIRED) or m.get("scenario") not in SCENARIOS:
+            warnings.warn(f"{f}: skipped, not a recipes/diffil.py metrics.json", stacklevel=2)
+            continue
+        if (scenarios and m["scenario"] not in scenarios) or (methods and m["method"] not in methods):
+            continue
+        m["run_dir"] = str(f.parent)
+        key = (m["scenario"], m["method"], int(m["seed"]))
+        if key in runs:
+            old = runs[key]
+            keep, drop = (m, old) if m.get("epochs_done", 0) > old.get("epochs_done", 0) else (old, m)
+            warnings.warn(f"{key} found twice ({old['run_dir']}, {m['run_dir']}): counting {keep['run_dir']} "
+                          f"({keep.get('epochs_done')} epochs) only", stacklevel=2)
+            runs[key] = keep
+        else:
+            runs[key] = m
+    return [runs[k] for k in sorted(runs)]
+
+
+def run_value(metrics: dict, last: int = 10) -> float | None:
+    """The run's number for the table: mean of its last ``last`` evaluation episodes (per step
+    for MuJoCo targets); ``None`` when it has no evaluation yet."""
+    rets = metrics["eval_returns"][-last:]
+    if not rets:
+        return None
+    return float(np.mean(rets)) * _scale(metrics["scenario"])
+
+
+# -------------------------------------------------------------------------------------------
+# The table
+# -------------------------------------------------------------------------------------------
+@dataclass
+class CellSummary:
+    scenario: str
+    method: str
+    seeds: list = field(default_factory=list)
+    values: list = field(default_factory=list)
+    mean: float = float("nan")
+    std: float = float("nan")
+    incomplete: int = 0
+    env_steps: list = field(default_factory=list)
+    per_step: bool = False
+    paper: tuple | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.values)
+
+
+def summarize(runs: list[dict], last: int = 10) -> dict[tuple[str, str], CellSummary]:
+    """``{(scenario, method): CellSummary}``: per-seed values, mean and population std."""
+    cells: dict[tuple[str, str], CellSummary] = {}
+    for m in runs:
+        v = run_value(m, last)
+        if v is None:
+            continue
+        key = (m["scenario"], m["method"])
+        c = cells.setdefault(key, CellSummary(*key, per_step=uses_per_step(m["scenario"]),
+                                              paper=PAPER_RESULTS.get(m["scenario"], {}).get(m["method"])))
+        c.seeds.append(int(m["seed"]))
+        c.values.append(v)
+        c.env_steps.append(int(m.get("env_steps", 0)))
+        if m.get("epochs_done", 0) < m.get("epochs_planned", 0):
+            c.incomplete += 1
+    for c in cells.values():
+        c.mean = float(np.mean(c.values))
+        c.std = float(np.std(c.values))  # ddof=0
+    return cells
+
+
+def _fmt(mean: float, std: float) -> str:
+    return f"{mean:.2f} ± {std:.2f}"
+
+
+def _scenario_order(scenarios) -> list[str]:
+    return [s for s in SCENARIOS if s in set(scenarios)]
+
+
+def markdown_table(cells: dict, baselines: bool = True) -> str:
+    """Table 1 layout: a row per scenario, for each of our methods ``ours`` then ``paper``
+    columns, then the paper's other methods (``baselines``)."""
+    ours = [m for m in OUR_METHODS if any(k[1] == m for k in cells)]
+    ours += sorted({k[1] for k in cells} - set(OUR_METHODS))
+    cols: list[tuple[str, str]] = []
+    for m in ours:
+        cols.append((m, "ours"))
+        if any(m in PAPER_RESULTS[s] for s in SCENARIOS):
+            cols.append((m, "paper"))
+    if baselines:
+        cols += [(m, "paper") for m in PAPER_BASELINES]
+    header = ["scenario"] + [f"{METHOD_LABELS.get(m, m)} ({kind})" for m, kind in cols]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(["---"] + ["---:"] * len(cols)) + " |"]
+    for s in _scenario_order({k[0] for k in cells}):
+        row = [scenario_title(s) + (" †" if uses_per_step(s) else "")]
+        for m, kind in cols:
+            if kind == "paper":
+                p = PAPER_RESULTS.get(s, {}).get(m)
+                row.append(_fmt(*p) if p else "—")
+            else:
+                c = cells.get((s, m))
+                row.append("—" if c is None else f"**{_fmt(c.mean, c.std)}** (n={c.n}{'*' if c.incomplete else ''})")
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def runs_table(runs: list[dict], last: int = 10) -> str:
+    """One row per run: seed, budget, epochs, env steps, the run's value, its directory."""
+    lines = ["| scenario | method | seed | budget | epochs | learner env steps | eval episodes | "
+             f"last-{last} mean | run directory |", "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | --- |"]
+    for m in runs:
+        v = run_value(m, last)
+        budget = (m.get("config") or {}).get("budget", {}).get("name", "?")
+        lines.append(f"| {scenario_title(m['scenario'])} | {METHOD_LABELS.get(m['method'], m['method'])} | "
+                     f"{m['seed']} | {budget} | {m.get('epochs_done', '?')}/{m.get('epochs_planned', '?')} | "
+                     f"{m.get('env_steps', 0):,} | {len(m['eval_returns'])} | "
+                     f"{'—' if v is None else f'{v:.2f}'} | `{m['run_dir']}` |")
+    return "\n".join(lines)
+
+
+# -------------------------------------------------------------------------------------------
+# Learning curves
+# -------------------------------------------------------------------------------------------
+def _curve(m: dict) -> tuple[np.ndarray, np.ndarray]:
+    rows = [r for r in m["history"] if "eval/return" in r and r["eval/return"] is not None]
+    x = np.array([r["env_steps"] for r in rows], dtype=float)
+    y = np.array([r["eval/return"] for r in rows], dtype=float) * _scale(m["scenario"])
+    return x, y
+
+
+def seed_band(runs: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Mean, std (ddof=0) and seed count of the runs' curves on the union of their env steps.
+
+    Each run is linearly interpolated inside its own range only: where fewer seeds reached a
+    step, mean and std are over those seeds (``n`` says how many).
+    """
+    curves = [c for c in map(_curve, runs) if c[0].size]
+    if not curves:
+        return (np.zeros(0),) * 4
+    grid = np.unique(np.concatenate([x for x, _ in curves]))
+    ys = np.full((len(curves), grid.size), np.nan)
+    for i, (x, y) in enumerate(curves):
+        inside = (grid >= x.min()) & (grid <= x.max())
+        ys[i, inside] = np.interp(grid[inside], x, y)
+    n = (~np.isnan(ys)).sum(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return grid, np.nanmean(ys, 0), np.nanstd(ys, 0), n
+
+
+def _target_references(scenario: str) -> dict[str, float]:
+    from ..data.experts import expert_info
+
+    try:
+        info = expert_info(SCENARIOS[scenario][1])
+    except FileNotFoundError:
+        return {}
+    k = _scale(scenario)
+    refs = {}
+    if info.get("expert_return_mean") is not None:
+        refs[f"target expert ({info.get('kind', 'shipped')})"] = info["expert_return_mean"] * k
+    if info.get("random_return_mean") is not None:
+        refs["target random policy"] = info["random_return_mean"] * k
+    return refs
+
+
+def plot_scenario_curves(runs: list[dict], scenario: str, out: str | Path, last: int = 10) -> Path:
+    """Learning curves of every method of ``scenario`` on one plot (mean ± std over seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(CURVE_SIZE[0] / 100, CURVE_SIZE[1] / 100))
+    runs = [m for m in runs if m["scenario"] == scenario]
+    methods = [m for m in OUR_METHODS if any(r["method"] == m for r in runs)]
+    methods += sorted({r["method"] for r in runs} - set(OUR_METHODS))
+    for i, method in enumerate(methods):
+        group = [r for r in runs if r["method"] == method]
+        x, mean, std, n = seed_band(group)
+        color = f"C{i}"
+        label = f"{METHOD_LABELS.get(method, method)} (ours, {len(group)} seed{'s' * (len(group) != 1)})"
+        if x.size == 1:
+            ax.errorbar(x, mean, yerr=std, fmt="o", color=color, label=label, capsize=3)
+        else:
+            ax.plot(x, mean, color=color, lw=1.6, label=label)
+            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+        paper = PAPER_RESULTS.get(scenario, {}).get(method)
+        if paper:
+            ax.axhline(paper[0], color=color, ls="--", lw=1,
+                       label=f"{METHOD_LABELS.get(method, method)} paper final: {paper[0]:.2f}")
+    for j, (label, v) in enumerate(_target_references(scenario).items()):
+        ax.axhline(v, color="0.3" if j == 0 else "0.6", ls="-." if j == 0 else ":", lw=1, label=f"{label}: {v:.2f}")
+    per_step = uses_per_step(scenario)
+    ax.set_xlabel("learner env steps in the target env")
+    ax.set_ylabel("evaluation return per step (true target reward / H)" if per_step
+                  else "evaluation return (true target reward, episode sum)")
+    ax.set_title(f"{scenario_title(scenario)}: learning curves, mean ± std over seeds "
+                 f"(shaded), deterministic evaluation episodes", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+# -------------------------------------------------------------------------------------------
+# The report
+# -------------------------------------------------------------------------------------------
+def _json_safe(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def write_report(paths, out_dir: str | Path, *, last: int = 10, baselines: bool = True, scenarios=None,
+                 methods=None) -> dict:
+    """Find the runs under ``paths`` and write ``report.md``, ``table.md``, ``summary.json`` and
+    ``curves/<scenario>.png`` into ``out_dir``. Returns the summary (also in summary.json)."""
+    out_dir = Path(out_dir)
+    runs = find_runs(paths, scenarios=scenarios, methods=methods)
+    if not runs:
+        raise FileNotFoundError(f"no recipes/diffil.py metrics.json found under {', '.join(map(str, paths))}")
+    cells = summarize(runs, last)
+    table = markdown_table(cells, baselines)
+    curves = {}
+    for s in _scenario_order({m["scenario"] for m in runs}):
+        curves[s] = plot_scenario_curves(runs, s, out_dir / "curves" / f"{s}.png", last)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    notes = [
+        f"Each of our cells: mean ± std over seeds (n = seeds; population std, ddof=0) of each run's mean "
+        f"return over its last {last} evaluation episodes (deterministic policy, true target reward, which "
+        f"training never sees). Paper cells: Table 1 of the paper (5 seeds).",
+        "† MuJoCo targets: return per step (episode sum / episode length, the mean forward velocity), "
+        "the scale Table 1's values appear to use; the learning curves use the same scale.",
+        "\\* at least one run of the cell is incomplete (fewer epochs than planned): its last evaluation "
+        "episodes are from where it stopped.",
+        "Our budgets are usually far below the paper's (see the env steps per run below): compare the "
+        "numbers with that in mind.",
+    ]
+    md = ["# DIFF-IL report", "", table, "", *[f"- {n}" for n in notes], "", "## Learning curves", ""]
+    md += [f"![{scenario_title(s)}](curves/{p.name})" for s, p in curves.items()]
+    md += ["", "## Runs", "", runs_table(runs, last), ""]
+    (out_dir / "report.md").write_text("\n".join(md))
+    (out_dir / "table.md").write_text(table + "\n")
+    summary = {"last": last, "std": "population (ddof=0)",
+               "cells": [{**asdict(c), "n": c.n} for c in cells.values()],
+               "runs": [{k: m.get(k) for k in ("scenario", "method", "seed", "epochs_done", "epochs_planned",
+                                               "env_steps", "run_dir")} | {"value": run_value(m, last)}
+                        for m in runs],
+               "curves": {s: str(p) for s, p in curves.items()}}
+    summary = _json_safe(summary)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
