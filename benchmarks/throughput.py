@@ -1,0 +1,264 @@
+"""Throughput of the DIFF-IL loop on this machine: one run, one table, one JSON.
+
+    python benchmarks/throughput.py [--quick] [--out benchmarks/results/throughput.json]
+
+Measures, in the same process and run (issue "Performance"):
+
+1. ``epoch``: wall time of full DIFF-IL epochs at ``pend-to-cs`` paper settings (model batch
+   128 per buffer, 100 model steps with the 5:1 schedule, 1,000 SAC updates, 1,000 env steps,
+   rewards from the current models), fp32 + channels_last and with bf16 autocast, with the
+   per-phase breakdown. The datasets are smaller than the paper's 50K (the per-epoch work
+   does not depend on their size, except the B^TL relabel, measured at 50K in 3).
+2. ``env``: rendered target-env steps/s through TorchRL vs a raw persistent-renderer loop.
+3. ``relabel``: relabelling a 50K B^TL from per-frame features encoded once vs re-encoding
+   each sampled SAC batch's sequences (1,000 batches of 256), and that both give the same
+   rewards.
+4. ``sac``: torchrl ``SACLoss`` update vs a minimal plain-PyTorch update of the same networks
+   and batch.
+5. ``rss``: peak resident memory of a process holding the four 50K pendulum-family buffers.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import torchrl_diffil  # noqa: E402,F401
+import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+
+
+def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int, threads: int) -> dict:
+    from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
+    from torchrl_diffil.trainers.diffil import DIFFILTrainer
+    import tempfile
+
+    out = tempfile.mkdtemp(prefix="tp_")
+    cfg = DIFFILRunConfig(
+        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", lambda_disc=50, lambda_gen=0.5),
+        budget=BudgetConfig(name="bench", epochs=epochs, dataset_size=dataset_size, tl_buffer_size=50_000,
+                            tl_init_size=dataset_size, eval_every=10_000, eval_episodes=1),
+        out_dir=out, data_dir=data_dir, progress=False, bf16=bf16, threads_model=threads,
+    )
+    tr = DIFFILTrainer(cfg, out)
+    tr._fill_initial_tl()
+    rows = []
+    for _ in range(epochs):
+        t0 = time.perf_counter()
+        torch.set_num_threads(threads)
+        tm = time.perf_counter()
+        tr.model_phase()
+        tm = time.perf_counter() - tm
+        tl = time.perf_counter()
+        rewards = tr.relabel_target_learner()
+        tl = time.perf_counter() - tl
+        torch.set_num_threads(cfg.threads_rl)
+        tr_ = time.perf_counter()
+        tr.rl_phase(rewards)
+        tr_ = time.perf_counter() - tr_
+        tc = time.perf_counter()
+        tr._collect()
+        tc = time.perf_counter() - tc
+        rows.append({"epoch_s": time.perf_counter() - t0, "model_s": tm, "relabel_s": tl, "sac_s": tr_, "collect_s": tc,
+                     "tl_size": len(tr.buffers["target_learner"])})
+    if tr._collector is not None:
+        tr._collector.shutdown()
+    best = min(rows, key=lambda r: r["epoch_s"])
+    return {"bf16": bf16, "threads_model": threads, "epochs": rows, "best": best}
+
+
+def bench_env(steps: int) -> dict:
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from render_benchmark import _raw_loop, _torchrl_env
+
+    t = _torchrl_env("cs", steps)
+    r = _raw_loop("cs", steps, flags_off=True)
+    return {"env": "cs", "torchrl_env_steps_per_s": t, "raw_loop_steps_per_s": r, "ratio": t / r}
+
+
+def bench_relabel(n: int, rl_steps: int, batch: int) -> dict:
+    from torchrl_diffil.data import FrameBuffer
+    from torchrl_diffil.modules import make_diffil_models
+    from torchrl_diffil.transforms import DIFFILReward
+
+    g = torch.Generator().manual_seed(0)
+    H = 1000
+    step = (torch.arange(n) % H).reshape(-1, 1)
+    pix = torch.randint(0, 256, (n, 3, 32, 32), dtype=torch.uint8, generator=g)
+    nxt = torch.roll(pix, -1, 0)
+    f = lambda *s: torch.zeros(n, *s)  # noqa: E731
+    rows = TensorDict({"pixels": pix, "next_pixels": nxt, "observation": f(5), "next_observation": f(5),
+                       "action": f(1), "reward": f(1), "terminated": torch.zeros(n, 1, dtype=torch.bool),
+                       "truncated": (step == H - 1), "done": (step == H - 1), "step_count": step,
+                       "episode_length": torch.full((n, 1), H)}, [n])
+    buf = FrameBuffer(data=rows)
+    models = make_diffil_models(32, channels_last=True).eval()
+    reward = DIFFILReward(models)
+    t0 = time.perf_counter()
+    seq_idx, extra = buf.next_sequence_index()
+    frames = torch.cat([buf.data["pixels"], buf.data["next_pixels"][extra]])
+    bulk = reward.rewards_from_features(reward.encode_frames(frames), seq_idx)
+    t_bulk = time.perf_counter() - t0
+    # per-batch path: the reward transform on each sampled batch (sequences re-encoded)
+    k = max(5, rl_steps // 50)
+    t0 = time.perf_counter()
+    err = 0.0
+    for _ in range(k):
+        idx = buf.sample_indices(batch, g)
+        r = reward(buf.gather(idx))["next", "reward"]
+        err = max(err, float((r - bulk[idx]).abs().max()))
+    t_batch = (time.perf_counter() - t0) / k * rl_steps
+    return {"buffer": n, "bulk_s": t_bulk, "per_batch_s_for_epoch": t_batch, "speedup": t_batch / t_bulk,
+            "max_abs_reward_diff": err, "batches_timed": k, "rl_steps": rl_steps, "batch": batch}
+
+
+def _plain_sac(obs_dim, act_dim, batch, steps):
+    """A minimal plain-PyTorch SAC update of the same 256x256 networks (the reference)."""
+    import torch.nn as nn
+    import torch.nn.functional as F
+
+    def mlp(i, o):
+        return nn.Sequential(nn.Linear(i, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, o))
+
+    actor, q1, q2 = mlp(obs_dim, 2 * act_dim), mlp(obs_dim + act_dim, 1), mlp(obs_dim + act_dim, 1)
+    q1t, q2t = mlp(obs_dim + act_dim, 1), mlp(obs_dim + act_dim, 1)
+    q1t.load_state_dict(q1.state_dict()), q2t.load_state_dict(q2.state_dict())
+    log_alpha = torch.zeros((), requires_grad=True)
+    opt = torch.optim.Adam([*actor.parameters(), *q1.parameters(), *q2.parameters(), log_alpha], lr=3e-4)
+    target_entropy = -act_dim
+
+    def sample(o):
+        mu, s = actor(o).chunk(2, -1)
+        std = F.softplus(s) + 1e-4
+        u = mu + std * torch.randn_like(mu)
+        a = torch.tanh(u)
+        logp = (torch.distributions.Normal(mu, std).log_prob(u) - torch.log(1 - a.pow(2) + 1e-6)).sum(-1, keepdim=True)
+        return a, logp
+
+    o, a, r, o2 = torch.randn(batch, obs_dim), torch.rand(batch, act_dim) * 2 - 1, torch.randn(batch, 1), torch.randn(batch, obs_dim)
+    d = torch.zeros(batch, 1)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        alpha = log_alpha.exp()
+        with torch.no_grad():
+            a2, lp2 = sample(o2)
+            x2 = torch.cat([o2, a2], -1)
+            y = r + 0.99 * (1 - d) * (torch.min(q1t(x2), q2t(x2)) - alpha * lp2)
+        x = torch.cat([o, a], -1)
+        lq = 0.5 * ((q1(x) - y) ** 2).mean() + 0.5 * ((q2(x) - y) ** 2).mean()
+        an, lp = sample(o)
+        xn = torch.cat([o, an], -1)
+        la = (alpha.detach() * lp - torch.min(q1(xn), q2(xn))).mean()
+        lal = -(log_alpha * (lp.detach() + target_entropy)).mean()
+        opt.zero_grad()
+        (lq + la + lal).backward()
+        opt.step()
+        with torch.no_grad():
+            for net, tgt in ((q1, q1t), (q2, q2t)):
+                for p, pt in zip(net.parameters(), tgt.parameters()):
+                    pt.lerp_(p, 0.005)
+    return steps / (time.perf_counter() - t0)
+
+
+def bench_sac(steps: int) -> dict:
+    from torchrl.data import Bounded
+
+    from torchrl_diffil.modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
+
+    obs_dim, act_dim, batch = 17, 6, 256
+    spec = Bounded(-torch.ones(act_dim), torch.ones(act_dim), (act_dim,))
+    actor = make_sac_actor(obs_dim, spec)
+    init_lazy(actor, obs_dim, spec)
+    loss, upd = make_sac_loss(actor, make_sac_critic(obs_dim, act_dim))
+    opt = torch.optim.Adam(loss.parameters(), lr=3e-4)
+    td = TensorDict({"observation": torch.randn(batch, obs_dim), "action": torch.rand(batch, act_dim) * 2 - 1,
+                     "next": {"observation": torch.randn(batch, obs_dim), "reward": torch.randn(batch, 1),
+                              "done": torch.zeros(batch, 1, dtype=torch.bool),
+                              "terminated": torch.zeros(batch, 1, dtype=torch.bool)}}, [batch])
+    for _ in range(10):
+        out = loss(td)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        out = loss(td)
+        opt.zero_grad()
+        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+        opt.step()
+        upd.step()
+    torchrl_rate = steps / (time.perf_counter() - t0)
+    plain_rate = _plain_sac(obs_dim, act_dim, batch, steps)
+    return {"torchrl_updates_per_s": torchrl_rate, "plain_updates_per_s": plain_rate, "ratio": torchrl_rate / plain_rate}
+
+
+_RSS_CODE = """
+import resource, sys, torch, torchrl_diffil
+from torchrl_diffil.data import load_or_build_dataset, FrameBuffer
+bufs = [load_or_build_dataset(e, p, size=50000, seed=0, image_size=32, progress=False)
+        for e, p in (("cs", "expert"), ("cs", "random"), ("pend", "random"))]
+tl = FrameBuffer(capacity=50000)
+tl.extend(bufs[1].data[:50000].to_tensordict())
+for b in bufs:
+    for _ in range(50): b.sample(128)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
+def bench_rss() -> dict:
+    out = subprocess.run([sys.executable, "-c", _RSS_CODE], capture_output=True, text=True, cwd=ROOT, timeout=1800)
+    if out.returncode != 0:
+        return {"error": out.stderr[-500:]}
+    return {"peak_rss_mb": float(out.stdout.split()[-1]), "buffers": "cs expert, cs random, pend random (memmap) + B^TL 50K in RAM, 32 px"}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default=str(ROOT / "benchmarks/results/throughput.json"))
+    p.add_argument("--quick", action="store_true", help="fewer repetitions (a rough check)")
+    p.add_argument("--data-dir", default=None)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--skip", nargs="*", default=[], choices=["epoch", "env", "relabel", "sac", "rss"])
+    a = p.parse_args()
+    res = {"machine": {"platform": platform.platform(), "processor": platform.machine(),
+                       "cpus": len(__import__("os").sched_getaffinity(0)), "torch": torch.__version__}}
+    q = a.quick
+    if "sac" not in a.skip:
+        torch.set_num_threads(1)
+        res["sac"] = bench_sac(100 if q else 500)
+        print("sac", res["sac"], flush=True)
+    if "relabel" not in a.skip:
+        torch.set_num_threads(a.threads)
+        res["relabel"] = bench_relabel(50_000, 1000, 256)
+        print("relabel", res["relabel"], flush=True)
+    if "env" not in a.skip:
+        torch.set_num_threads(1)
+        res["env"] = bench_env(300 if q else 1000)
+        print("env", res["env"], flush=True)
+    if "epoch" not in a.skip:
+        res["epoch_fp32"] = bench_epoch(False, 1 if q else 2, a.data_dir, 2000 if q else 5000, a.threads)
+        print("epoch fp32", res["epoch_fp32"]["best"], flush=True)
+        res["epoch_bf16"] = bench_epoch(True, 1 if q else 2, a.data_dir, 2000 if q else 5000, a.threads)
+        print("epoch bf16", res["epoch_bf16"]["best"], flush=True)
+    if "rss" not in a.skip:
+        res["rss"] = bench_rss()
+        print("rss", res["rss"], flush=True)
+    res["targets"] = {
+        "epoch_le_60s": min(res[k]["best"]["epoch_s"] for k in ("epoch_fp32", "epoch_bf16") if k in res) <= 60 if "epoch_fp32" in res else None,
+        "env_ratio_ge_0.8": res["env"]["ratio"] >= 0.8 if "env" in res else None,
+        "relabel_speedup_ge_10": res["relabel"]["speedup"] >= 10 if "relabel" in res else None,
+        "sac_ratio_ge_0.7": res["sac"]["ratio"] >= 0.7 if "sac" in res else None,
+        "rss_le_4gb": res["rss"].get("peak_rss_mb", 1e9) <= 4096 if "rss" in res else None,
+    }
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(res, indent=2))
+    print(json.dumps(res["targets"], indent=1))
+
+
+if __name__ == "__main__":
+    main()
