@@ -17,7 +17,7 @@ import json
 from pathlib import Path
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from ..envs import check_env_id
@@ -77,8 +77,8 @@ def expert_fingerprint(env_id: str) -> str:
     return h.hexdigest()[:16]
 
 
-def load_expert(env_id: str, deterministic: bool = True) -> TensorDictModule:
-    """The source expert of ``env_id`` as a ``TensorDictModule`` ``observation -> action``.
+def load_expert(env_id: str, deterministic: bool = True) -> TensorDictModuleBase:
+    """The source expert of ``env_id`` as a tensordict policy ``observation -> action``.
 
     ``deterministic=True`` (how ``B^SE`` is collected): a SAC expert's mean action, as a
     plain module (:func:`~torchrl_diffil.modules.sac.deterministic_policy`, ~5x cheaper per
@@ -87,8 +87,9 @@ def load_expert(env_id: str, deterministic: bool = True) -> TensorDictModule:
     """
     info = expert_info(env_id)
     if info["kind"] == "scripted":
-        ctrl = _SCRIPTED[info["controller_env"]](**info.get("params", {}))
-        return TensorDictModule(ctrl, in_keys=["observation"], out_keys=["action"])
+        from ..modules.sac import DirectPolicy
+
+        return DirectPolicy(_SCRIPTED[info["controller_env"]](**info.get("params", {})))
     if info["kind"] == "sac":
         from ..trainers.expert import load_expert_actor
 

@@ -7,7 +7,7 @@ env's action spec. Used for the source experts and for the target learner.
 from __future__ import annotations
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -73,9 +73,27 @@ class UniformRandomPolicy(nn.Module):
         return self.low + (self.high - self.low) * torch.rand(shape, device=self.low.device)
 
 
-def make_random_policy(action_spec: Bounded, obs_key="observation") -> TensorDictModule:
-    """:class:`UniformRandomPolicy` as a ``TensorDictModule`` ``obs_key -> action``."""
-    return TensorDictModule(UniformRandomPolicy(action_spec), in_keys=[obs_key], out_keys=["action"])
+class DirectPolicy(TensorDictModuleBase):
+    """``td[out_key] = module(td[in_key])``: a one-input, one-output tensordict policy.
+
+    Same role as ``TensorDictModule(module, [in_key], [out_key])`` for per-step policies, but
+    it writes the action directly: ``TensorDictModule`` wraps every output with
+    ``TensorDict.from_any``, which costs ~0.2 ms per call here (an ``importlib`` lookup),
+    a sixth of a rendered env step.
+    """
+
+    def __init__(self, module: nn.Module, in_key="observation", out_key="action"):
+        super().__init__()
+        self.module = module
+        self.in_keys, self.out_keys = [in_key], [out_key]
+
+    def forward(self, tensordict):
+        return tensordict.set(self.out_keys[0], self.module(tensordict.get(self.in_keys[0])))
+
+
+def make_random_policy(action_spec: Bounded, obs_key="observation") -> DirectPolicy:
+    """:class:`UniformRandomPolicy` as a tensordict policy ``obs_key -> action``."""
+    return DirectPolicy(UniformRandomPolicy(action_spec), obs_key)
 
 
 class _TanhMean(nn.Module):
@@ -90,7 +108,7 @@ class _TanhMean(nn.Module):
         return self.low + (self.high - self.low) * (torch.tanh(loc) + 1) / 2
 
 
-def deterministic_policy(actor: ProbabilisticActor, obs_key="observation") -> TensorDictModule:
+def deterministic_policy(actor: ProbabilisticActor, obs_key="observation") -> DirectPolicy:
     """The mean action of a :func:`make_sac_actor` policy as a plain ``TensorDictModule``.
 
     Same actions as ``actor`` under ``ExplorationType.DETERMINISTIC`` (tested), without
@@ -99,4 +117,4 @@ def deterministic_policy(actor: ProbabilisticActor, obs_key="observation") -> Te
     """
     net = actor.module[0].module  # Sequential(MLP, NormalParamExtractor)
     spec = actor.spec["action"] if "action" in actor.spec.keys() else actor.spec
-    return TensorDictModule(_TanhMean(net, spec.space.low, spec.space.high), in_keys=[obs_key], out_keys=["action"])
+    return DirectPolicy(_TanhMean(net, spec.space.low, spec.space.high), obs_key)
