@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .plotting import pyplot, save_figure
+
 
 def plot_learning_curve(metrics: dict, path: str | Path, references: dict | None = None) -> Path:
     """Plot ``eval/return`` of a run's history against env steps, with reference lines.
@@ -11,10 +13,7 @@ def plot_learning_curve(metrics: dict, path: str | Path, references: dict | None
         metrics: the ``metrics.json`` content of a run.
         references: optional ``{label: value}`` horizontal lines (expert, random, paper).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     rows = [r for r in metrics["history"] if "eval/return" in r]
     fig, ax = plt.subplots(figsize=(6, 3.6))
@@ -28,8 +27,4 @@ def plot_learning_curve(metrics: dict, path: str | Path, references: dict | None
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

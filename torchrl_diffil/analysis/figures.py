@@ -50,6 +50,7 @@ from ..data import FrameBuffer
 from ..envs import ENV_SPECS, SCENARIOS
 from ..modules import DIFFILModels, concat_sequence_features, make_diffil_models
 from ..objectives.diffil import METHODS, diffil_reward
+from .plotting import pyplot, save_figure
 from .tsne import tsne
 
 __all__ = ["RunAnalysis", "Episode", "load_run", "buffer_episodes", "select_episode", "learner_episode",
@@ -364,20 +365,11 @@ def episode_analysis(run: RunAnalysis, episode: Episode) -> dict:
 # Figures
 # -------------------------------------------------------------------------------------------
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return pyplot()
 
 
 def _save(fig, out: str | Path) -> Path:
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=FIGURE_DPI)
-    _plt().close(fig)
-    return out
+    return save_figure(fig, out, dpi=FIGURE_DPI)
 
 
 def _img(frame: np.ndarray) -> np.ndarray:

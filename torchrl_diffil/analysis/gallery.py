@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ..envs import ENV_SPECS, make_env
+from .plotting import pyplot, save_figure
 
 #: distance (m) placed on the root x joint for the "far end" frame of the locomotion bodies.
 FAR_X = {"cheetah": 8.0, "walker": 10.0, "hopper": 5.0}
@@ -45,10 +46,7 @@ def episode_frames(env_id: str, n_frames: int = 6, seed: int = 0, steps: int = 2
 
 
 def make_gallery(out: str | Path, n_frames: int = 6, seed: int = 0) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     rows = {e: episode_frames(e, n_frames, seed) for e in ENV_SPECS}
     ncols = max(len(f) for f in rows.values())
@@ -67,11 +65,7 @@ def make_gallery(out: str | Path, n_frames: int = 6, seed: int = 0) -> Path:
     axes[7, n_frames].set_title("agent at x=0 | far end", fontsize=7, loc="left")
     fig.suptitle("torchrl_diffil environments at the paper's resolutions (nearest-neighbour upscaled)", fontsize=9)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def main(argv=None):

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..envs import ENV_SPECS, PAPER_RESULTS, SCENARIOS
+from .plotting import pyplot, save_figure
 
 __all__ = ["find_runs", "run_value", "uses_per_step", "summarize", "markdown_table", "runs_table",
            "plot_scenario_curves", "write_report", "CellSummary", "OUR_METHODS", "PAPER_BASELINES",
@@ -253,10 +254,7 @@ def _target_references(scenario: str) -> dict[str, float]:
 
 def plot_scenario_curves(runs: list[dict], scenario: str, out: str | Path, last: int = 10) -> Path:
     """Learning curves of every method of ``scenario`` on one plot (mean ± std over seeds)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(CURVE_SIZE[0] / 100, CURVE_SIZE[1] / 100))
     runs = [m for m in runs if m["scenario"] == scenario]
@@ -287,11 +285,7 @@ def plot_scenario_curves(runs: list[dict], scenario: str, out: str | Path, last:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, dpi=100)
 
 
 # -------------------------------------------------------------------------------------------
