@@ -22,12 +22,16 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 
 
-def run_dir(scenario: str, method: str, seed: int) -> Path:
-    return ROOT / "runs" / "learning" / scenario / method / f"seed{seed}"
+def run_dir(scenario: str, method: str, seed: int, tag: str = "") -> Path:
+    return ROOT / "runs" / "learning" / scenario / (method + (f"_{tag}" if tag else "")) / f"seed{seed}"
+
+
+def _name(a) -> str:
+    return a.scenario + (f"_{a.tag}" if a.tag else "")
 
 
 def cmd_run(a, extra):
-    out = run_dir(a.scenario, a.method, a.seed)
+    out = run_dir(a.scenario, a.method, a.seed, a.tag)
     args = [sys.executable, str(ROOT / "recipes" / "diffil.py"), f"scenario={a.scenario}", f"method={a.method}",
             f"seed={a.seed}", f"out_dir={out}", *extra]
     if (out / "checkpoint.pt").exists():
@@ -42,7 +46,7 @@ def cmd_summarize(a, extra):
     from torchrl_diffil.data.experts import expert_info
     from torchrl_diffil.envs import PAPER_RESULTS, SCENARIOS
 
-    out = run_dir(a.scenario, a.method, a.seed)
+    out = run_dir(a.scenario, a.method, a.seed, a.tag)
     m = json.loads((out / "metrics.json").read_text())
     target = SCENARIOS[a.scenario][1]
     refs = {}
@@ -53,7 +57,7 @@ def cmd_summarize(a, extra):
         pass
     paper = PAPER_RESULTS[a.scenario]
     summary = {
-        "scenario": a.scenario, "method": a.method, "seed": m["seed"],
+        "scenario": a.scenario, "method": a.method, "tag": a.tag, "seed": m["seed"],
         "epochs_done": m["epochs_done"], "epochs_planned": m["epochs_planned"],
         "complete": m["epochs_done"] >= m["epochs_planned"], "env_steps": m["env_steps"],
         "wall_time_s": m["wall_time_s"], "final_return_last10_mean": m["final_return_last10_mean"],
@@ -67,9 +71,9 @@ def cmd_summarize(a, extra):
         "config": m["config"], "machine": {"platform": platform.platform(), "processor": platform.machine()},
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"learning_{a.scenario}.json").write_text(json.dumps(summary, indent=2))
+    (RESULTS / f"learning_{_name(a)}.json").write_text(json.dumps(summary, indent=2))
     refs["paper DIFF-IL"] = paper["diffil"][0]
-    plot_learning_curve(m, RESULTS / f"learning_{a.scenario}.png", refs)
+    plot_learning_curve(m, RESULTS / f"learning_{_name(a)}.png", refs)
     print(json.dumps({k: summary[k] for k in ("scenario", "epochs_done", "env_steps", "wall_time_s",
                                               "final_return_last10_mean", "best_epoch_return")}, indent=1))
     return 0
@@ -81,6 +85,7 @@ def main():
     p.add_argument("--scenario", default="cs-to-pend")
     p.add_argument("--method", default="diffil")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tag", default="", help="names a variant run (its own run dir and result files)")
     argv = sys.argv[1:]
     extra = []
     if "--" in argv:

@@ -392,3 +392,24 @@ def test_numeric_shortcuts_keep_the_losses():
     for k, v in results["fp32"].items():
         assert results["channels_last"][k] == pytest.approx(v, rel=1e-4, abs=1e-5), k
         assert results["bf16"][k] == pytest.approx(v, rel=0.1, abs=0.05), k
+
+
+def test_gp_placement_readings():
+    """Appendix A.1: lambda_disc*W + lambda_gp*GP; main text: lambda_disc*(W + lambda_gp*GP)."""
+    from tensordict import TensorDict
+
+    def batch(b=4):
+        return TensorDict(pixels_seq=torch.randint(0, 256, (b, 4, 3, 32, 32), dtype=torch.uint8),
+                          step_count=torch.zeros(b, 1, dtype=torch.long), episode_length=torch.full((b, 1), 50),
+                          batch_size=[b])
+
+    td = TensorDict({k: batch() for k in BUFFERS}, batch_size=[])
+    models = make_diffil_models(SIZE)
+    out = {}
+    for inside in (False, True):
+        torch.manual_seed(3)
+        out[inside] = DIFFILLoss(models, lambda_disc=50.0, gp_scaled_by_disc=inside).critic_loss(td)
+    w = -(0.5 * out[False]["wasserstein_frame"] + 0.5 * out[False]["wasserstein_seq"])  # the mixed critic term
+    gp = out[False]["gradient_penalty"]
+    torch.testing.assert_close(out[False]["loss_critic"].detach(), 50.0 * w + 10.0 * gp, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(out[True]["loss_critic"].detach(), 50.0 * (w + 10.0 * gp), rtol=1e-4, atol=1e-4)

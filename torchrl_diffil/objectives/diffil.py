@@ -314,6 +314,12 @@ class DIFFILLoss(LossModule):
             (``w_s = 1``, no ``L_disc,f``, ``L_gen,f``, ``GP_f``) and no frame label;
             reconstruction and consistency stay per-frame (the encoder is still per-frame, and
             an encoder without them would be unconstrained). Defaults to ``False``.
+        gp_scaled_by_disc (bool): where the gradient penalty sits. ``False`` (default): as
+            Appendix Eq. A.1 writes it, ``lambda_disc * E[...] + lambda_gp * GP``, so a large
+            ``lambda_disc`` (50 in several tasks) weakens the Lipschitz constraint relative to
+            the Wasserstein term. ``True``: as §4.1 writes ``L_disc,f = E[...] + lambda_gp GP``
+            and then scales ``L_disc`` by ``lambda_disc``, i.e. ``lambda_disc * (E[...] +
+            lambda_gp * GP)``: the standard WGAN-GP balance whatever ``lambda_disc``.
 
     Input: a tensordict with one sub-tensordict per buffer (keys ``source_expert``,
     ``source_random``, ``target_random``, ``target_learner``), each holding ``pixels_seq``,
@@ -403,6 +409,7 @@ class DIFFILLoss(LossModule):
         use_seq_wgan: bool = True,
         use_frame_label: bool = True,
         sequence_only: bool = False,
+        gp_scaled_by_disc: bool = False,
     ) -> None:
         super().__init__()
         if sequence_only and not use_seq_wgan:
@@ -422,6 +429,7 @@ class DIFFILLoss(LossModule):
         self.use_seq_wgan = use_seq_wgan
         self.sequence_only = sequence_only
         self.use_frame_label = use_frame_label and not sequence_only
+        self.gp_scaled_by_disc = gp_scaled_by_disc
         self._in_keys = None
         self._out_keys = None
 
@@ -543,7 +551,10 @@ class DIFFILLoss(LossModule):
             gp[name] = gradient_penalty(critic, *self._pair(z[:n_s], z[n_s:]))
             out[f"wasserstein_{name}"] = -disc[name].detach()
         penalty = self._mix(gp["frame"], gp["seq"])
-        out["loss_critic"] = self.lambda_disc * self._mix(disc["frame"], disc["seq"]) + self.lambda_gp * penalty
+        if self.gp_scaled_by_disc:  # main text §4.1: GP inside L_disc,f / L_disc,s, all scaled by lambda_disc
+            out["loss_critic"] = self.lambda_disc * (self._mix(disc["frame"], disc["seq"]) + self.lambda_gp * penalty)
+        else:  # Appendix Eq. A.1: lambda_disc * E[...] + lambda_gp * GP
+            out["loss_critic"] = self.lambda_disc * self._mix(disc["frame"], disc["seq"]) + self.lambda_gp * penalty
         out["gradient_penalty"] = penalty.detach()
         return out
 

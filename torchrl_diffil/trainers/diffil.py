@@ -81,7 +81,7 @@ class DIFFILTrainer:
             cfg.method, self.models, lambda_disc=s.lambda_disc, lambda_gen=s.lambda_gen,
             lambda_recon=s.lambda_recon, lambda_fcon=s.lambda_fcon, lambda_gp=s.lambda_gp, alpha=s.alpha,
             lambda_label_seq_source=s.lambda_label_seq_source, lambda_label_seq_target=s.lambda_label_seq_target,
-            lambda_label_frame=s.lambda_label_frame,
+            lambda_label_frame=s.lambda_label_frame, gp_scaled_by_disc=s.gp_scaled_by_disc,
         )
         self.reward = DIFFILReward.from_loss(self.loss, frame_index=cfg.reward_frame_index)
         self.opt_critic = torch.optim.Adam(self.models.critic_parameters(), lr=s.model_lr)
