@@ -149,3 +149,4 @@ def test_scenario_yamls_pin_the_paper_tables():
         assert c["lambda_fcon"] == (0.1 if sid in ("ip-to-idp", "idp-to-ip") else 1.0)
         assert (c["lambda_gp"], c["alpha"], c["lambda_label_seq_source"], c["lambda_label_seq_target"],
                 c["lambda_label_frame"], c["model_lr"]) == (10, 0.5, 10, 1e-3, 10, 1e-3)
+        assert c["gp_scaled_by_disc"] is True  # our measured choice between the paper's two placements

@@ -42,7 +42,7 @@ class ScenarioConfig:
     lambda_label_seq_target: float = 1e-3
     lambda_label_frame: float = 10.0
     model_lr: float = 1e-3
-    gp_scaled_by_disc: bool = False
+    gp_scaled_by_disc: bool = True
 
 
 @dataclass
