@@ -30,11 +30,13 @@ from .specs import ENV_SPECS, check_env_id  # noqa: E402
 __all__ = ["make_env", "make_backend"]
 
 
-def _cheetah_speed(physics):
+def _forward_speed(physics):
+    """Cheetah / hopper: forward velocity of the torso (``physics.speed()``)."""
     return physics.speed()
 
 
 def _walker_speed(physics):
+    """Walker: horizontal velocity of the torso."""
     return physics.horizontal_velocity()
 
 
@@ -66,11 +68,11 @@ _BUILDERS = {
                              visual_radii={"pole_1": 0.08}),
     "acrobot": lambda: DMCBackend("acrobot", "swingup", _side(0.0, 2.0, 4.6, 0.0),
                                   visual_radii={"upper_arm": 0.09, "lower_arm": 0.09}),
-    "cheetah": lambda: DMCBackend("cheetah", "run", _side(4.0, 0.6, 10.0), reward=_cheetah_speed,
+    "cheetah": lambda: DMCBackend("cheetah", "run", _side(4.0, 0.6, 10.0), reward=_forward_speed,
                                   visual_radii=_thick_body(0.1)),
     "walker": lambda: DMCBackend("walker", "run", _side(5.0, 0.9, 12.0), reward=_walker_speed,
                                  visual_radii=_thick_body(0.1)),
-    "hopper": lambda: DMCBackend("hopper", "hop", _side(2.5, 0.7, 6.5), reward=_cheetah_speed,
+    "hopper": lambda: DMCBackend("hopper", "hop", _side(2.5, 0.7, 6.5), reward=_forward_speed,
                                  visual_radii=_thick_body(0.08)),
 }
 
