@@ -64,8 +64,7 @@ class FrameBuffer:
         """Append rows (time-ordered transitions) FIFO."""
         rows = rows.select(*TRANSITION_KEYS)
         if self._data is None:
-            self._data = rows[:1].expand(self.capacity).clone().zero_()
-            self._data = TensorDict({k: v.clone() for k, v in self._data.items()}, [self.capacity])
+            self._data = _zeros_like_rows(rows, self.capacity)
         n = rows.shape[0]
         if n >= self.capacity:
             rows, n = rows[-self.capacity:], self.capacity
@@ -168,7 +167,12 @@ class FrameBuffer:
 
             stored = td_from_state(state["data"])
             self._data = stored if stored.shape[0] == self.capacity else \
-                torch.cat([stored, stored[:1].expand(self.capacity - stored.shape[0]).clone().zero_()])
+                torch.cat([stored, _zeros_like_rows(stored, self.capacity - stored.shape[0])])
+
+
+def _zeros_like_rows(rows: TensorDictBase, n: int) -> TensorDict:
+    """An in-memory TensorDict of ``n`` zero rows with the keys, shapes and dtypes of ``rows``."""
+    return TensorDict({k: torch.zeros((n, *v.shape[1:]), dtype=v.dtype) for k, v in rows.items()}, [n])
 
 
 def transitions_from_rollout(td: TensorDictBase) -> TensorDict:
