@@ -123,6 +123,8 @@ def bench_relabel(n: int, rl_steps: int, batch: int) -> dict:
 def _plain_sac(obs_dim, act_dim, batch, steps):
     """A minimal plain-PyTorch SAC update of the same 256x256 networks (the reference)."""
     import torch.nn as nn
+
+    from torchrl_diffil.trainers.common import adam
     import torch.nn.functional as F
 
     def mlp(i, o):
@@ -132,7 +134,8 @@ def _plain_sac(obs_dim, act_dim, batch, steps):
     q1t, q2t = mlp(obs_dim + act_dim, 1), mlp(obs_dim + act_dim, 1)
     q1t.load_state_dict(q1.state_dict()), q2t.load_state_dict(q2.state_dict())
     log_alpha = torch.zeros((), requires_grad=True)
-    opt = torch.optim.Adam([*actor.parameters(), *q1.parameters(), *q2.parameters(), log_alpha], lr=3e-4)
+    # the same optimizer as the library's SAC (fused Adam), so only the loss machinery differs
+    opt = adam([*actor.parameters(), *q1.parameters(), *q2.parameters(), log_alpha], 3e-4)
     target_entropy = -act_dim
 
     def sample(o):
@@ -172,13 +175,14 @@ def bench_sac(steps: int) -> dict:
     from torchrl.data import Bounded
 
     from torchrl_diffil.modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
+    from torchrl_diffil.trainers.common import adam
 
     obs_dim, act_dim, batch = 17, 6, 256
     spec = Bounded(-torch.ones(act_dim), torch.ones(act_dim), (act_dim,))
     actor = make_sac_actor(obs_dim, spec)
     init_lazy(actor, obs_dim, spec)
     loss, upd = make_sac_loss(actor, make_sac_critic(obs_dim, act_dim))
-    opt = torch.optim.Adam(loss.parameters(), lr=3e-4)
+    opt = adam(loss.parameters(), 3e-4)
     td = TensorDict({"observation": torch.randn(batch, obs_dim), "action": torch.rand(batch, act_dim) * 2 - 1,
                      "next": {"observation": torch.randn(batch, obs_dim), "reward": torch.randn(batch, 1),
                               "done": torch.zeros(batch, 1, dtype=torch.bool),

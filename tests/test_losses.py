@@ -179,6 +179,25 @@ def test_split_entry_points_route_gradients(models):
     assert _grad_owners(models, total) == set(NETS) - {"critic_frame", "critic_seq"}
 
 
+def test_shared_encoder_pass_gives_the_same_losses_and_routing(models):
+    """One ``encode`` pass reused by the critic and the generator step (the trainer's generator
+    steps) gives the same values as separate passes, and the critic still trains only D_f/D_s."""
+    loss_fn, td = DIFFILLoss(models), _batch()
+    torch.manual_seed(0)
+    separate_c = loss_fn.critic_loss(td)
+    separate_g = loss_fn.generator_loss(td)
+    torch.manual_seed(0)
+    feats = loss_fn.encode(td)
+    shared_c = loss_fn.critic_loss(td, features=feats)
+    assert _grad_owners(models, shared_c["loss_critic"]) == {"critic_frame", "critic_seq"}
+    shared_g = loss_fn.generator_loss(td, features=feats)
+    for ref, got in ((separate_c, shared_c), (separate_g, shared_g)):
+        for key in ref.keys():
+            torch.testing.assert_close(got[key], ref[key], msg=key)
+    total = sum(v for k, v in shared_g.items() if k.startswith("loss_"))
+    assert _grad_owners(models, total) == set(NETS) - {"critic_frame", "critic_seq"}
+
+
 def test_summed_objective_gives_each_group_only_its_own_gradient(models):
     """Backward of the sum of all loss_* equals, per parameter group, backward of its own losses."""
     out = DIFFILLoss(models)(_batch())

@@ -134,10 +134,14 @@ PAPER_MUJOCO = {  # Appendix B.3, "Hyperparameter setup for MuJoCo tasks"
 
 
 def test_scenario_yamls_pin_the_paper_tables():
-    from torchrl_diffil.envs import SCENARIOS
+    from torchrl_diffil.envs import ALL_SCENARIOS, SANITY_SCENARIOS, SCENARIOS
 
     files = {p.stem: yaml.safe_load(p.read_text()) for p in (ROOT / "recipes/config/scenario").glob("*.yaml")}
-    assert set(files) == set(SCENARIOS)
+    assert set(files) == set(ALL_SCENARIOS)
+    # the same-domain sanity run reuses cs-to-pend's hyperparameters
+    sanity = {k: v for k, v in files["pend-to-pend"].items() if k not in ("id", "source")}
+    assert sanity == {k: v for k, v in files["cs-to-pend"].items() if k not in ("id", "source")}
+    assert SANITY_SCENARIOS["pend-to-pend"] == (files["pend-to-pend"]["source"], files["pend-to-pend"]["target"])
     for sid, (d, g, bs, nm, nrl) in {**PAPER_PENDULUM, **PAPER_MUJOCO}.items():
         c = files[sid]
         assert (c["lambda_disc"], c["lambda_gen"], c["model_batch_size"], c["model_train_num"],

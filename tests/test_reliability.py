@@ -26,8 +26,8 @@ def test_nan_loss_stops_with_its_name_and_keeps_checkpoint(tmp_path, data_dir, m
     cfg.budget.epochs = 2
     real = trainer.loss.generator_loss
 
-    def poisoned(td):
-        out = real(td)
+    def poisoned(td, features=None):
+        out = real(td, features=features)
         out["loss_reconstruction"] = out["loss_reconstruction"] * float("nan")
         return out
 
@@ -44,8 +44,8 @@ def test_skip_mode_skips_non_finite_steps(tmp_path, data_dir, monkeypatch):
     real = trainer.loss.critic_loss
     before = [p.detach().clone() for p in trainer.models.critic_parameters()]
 
-    def poisoned(td):
-        out = real(td)
+    def poisoned(td, features=None):
+        out = real(td, features=features)
         out["loss_critic"] = out["loss_critic"] * float("inf")
         return out
 

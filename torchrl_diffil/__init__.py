@@ -3,4 +3,8 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from . import _fastpath  # noqa: E402
+
+_fastpath.install()
+
 __version__ = "0.1.0"

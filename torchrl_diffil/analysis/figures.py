@@ -47,7 +47,7 @@ import numpy as np
 import torch
 
 from ..data import FrameBuffer
-from ..envs import ENV_SPECS, SCENARIOS
+from ..envs import ALL_SCENARIOS, ENV_SPECS
 from ..modules import DIFFILModels, concat_sequence_features, make_diffil_models
 from ..objectives.diffil import METHODS, diffil_reward
 from .plotting import pyplot, save_figure
@@ -83,7 +83,7 @@ def image_mapping_size(n_frames: int, with_random: bool = True) -> tuple[int, in
 
 
 def _scenario_title(scenario: str) -> str:
-    s, t = SCENARIOS[scenario]
+    s, t = ALL_SCENARIOS[scenario]
     return f"{ENV_SPECS[s].name}-to-{ENV_SPECS[t].name}"
 
 

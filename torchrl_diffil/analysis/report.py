@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..envs import ENV_SPECS, PAPER_RESULTS, SCENARIOS
+from ..envs import ENV_SPECS, ALL_SCENARIOS, PAPER_RESULTS
 from .plotting import pyplot, save_figure
 
 __all__ = ["find_runs", "run_value", "uses_per_step", "summarize", "markdown_table", "runs_table",
@@ -48,17 +48,17 @@ _REQUIRED = ("scenario", "method", "seed", "eval_returns", "history")
 
 
 def scenario_title(scenario: str) -> str:
-    s, t = SCENARIOS[scenario]
+    s, t = ALL_SCENARIOS[scenario]
     return f"{ENV_SPECS[s].name}-to-{ENV_SPECS[t].name}"
 
 
 def uses_per_step(scenario: str) -> bool:
     """MuJoCo targets are compared per step (return / episode length), as Table 1 appears to."""
-    return ENV_SPECS[SCENARIOS[scenario][1]].family == "mujoco"
+    return ENV_SPECS[ALL_SCENARIOS[scenario][1]].family == "mujoco"
 
 
 def _scale(scenario: str) -> float:
-    return 1.0 / ENV_SPECS[SCENARIOS[scenario][1]].expert_episode_length if uses_per_step(scenario) else 1.0
+    return 1.0 / ENV_SPECS[ALL_SCENARIOS[scenario][1]].expert_episode_length if uses_per_step(scenario) else 1.0
 
 
 # -------------------------------------------------------------------------------------------
@@ -88,7 +88,7 @@ def find_runs(paths, *, scenarios=None, methods=None) -> list[dict]:
         except (OSError, json.JSONDecodeError) as err:
             warnings.warn(f"{f}: skipped, unreadable ({err})", stacklevel=2)
             continue
-        if not isinstance(m, dict) or any(k not in m for k in _REQUIRED) or m.get("scenario") not in SCENARIOS:
+        if not isinstance(m, dict) or any(k not in m for k in _REQUIRED) or m.get("scenario") not in ALL_SCENARIOS:
             warnings.warn(f"{f}: skipped, not a recipes/diffil.py metrics.json", stacklevel=2)
             continue
         if (scenarios and m["scenario"] not in scenarios) or (methods and m["method"] not in methods):
@@ -162,7 +162,7 @@ def _fmt(mean: float, std: float) -> str:
 
 
 def _scenario_order(scenarios) -> list[str]:
-    return [s for s in SCENARIOS if s in set(scenarios)]
+    return [s for s in ALL_SCENARIOS if s in set(scenarios)]
 
 
 def markdown_table(cells: dict, baselines: bool = True) -> str:
@@ -173,7 +173,7 @@ def markdown_table(cells: dict, baselines: bool = True) -> str:
     cols: list[tuple[str, str]] = []
     for m in ours:
         cols.append((m, "ours"))
-        if any(m in PAPER_RESULTS[s] for s in SCENARIOS):
+        if any(m in PAPER_RESULTS[s] for s in PAPER_RESULTS):
             cols.append((m, "paper"))
     if baselines:
         cols += [(m, "paper") for m in PAPER_BASELINES]
@@ -240,7 +240,7 @@ def _target_references(scenario: str) -> dict[str, float]:
     from ..data.experts import expert_info
 
     try:
-        info = expert_info(SCENARIOS[scenario][1])
+        info = expert_info(ALL_SCENARIOS[scenario][1])
     except FileNotFoundError:
         return {}
     k = _scale(scenario)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import unravel_key
 
 from ..transforms.pixels import SEQ_LEN
 
@@ -105,26 +106,30 @@ class FrameBuffer:
         """Rows ``idx`` with ``pixels_seq`` (frames ending at ``o_t``) and the TorchRL-style
         ``("next", "pixels")`` / ``("next", "pixels_seq")`` (frames ending at ``o_{t+1}``)."""
         idx = torch.as_tensor(idx, dtype=torch.long)
-        rows = self._data[idx]
+        # without "pixels" or "next" entries the rows' own frames are not needed: skip their copy
+        frames = keys is None or any(unravel_key(k) == "pixels" or unravel_key(k)[0] == "next" for k in keys)
+        rows = (self._data if frames else self._data.exclude("pixels", "next_pixels"))[idx]
         seq_idx = self.sequence_indices(idx)
         pix = self._data["pixels"]
         seq = pix[seq_idx.reshape(-1)].reshape(*seq_idx.shape, *pix.shape[1:])
-        next_seq = torch.cat([seq[:, 1:], rows["next_pixels"].unsqueeze(1)], 1)
-        # at t = 0 the sequence is 4 copies of o_0; the next one is (o_0, o_0, o_0, o_1)
         out = TensorDict(
             {
-                "pixels": rows["pixels"], "pixels_seq": seq, "observation": rows["observation"],
+                "pixels_seq": seq, "observation": rows["observation"],
                 "action": rows["action"], "step_count": rows["step_count"],
                 "episode_length": rows["episode_length"],
-                "next": {
-                    "pixels": rows["next_pixels"], "pixels_seq": next_seq,
-                    "observation": rows["next_observation"], "reward": rows["reward"],
-                    "terminated": rows["terminated"], "truncated": rows["truncated"], "done": rows["done"],
-                    "step_count": rows["step_count"] + 1, "episode_length": rows["episode_length"],
-                },
             },
             batch_size=[idx.shape[0]],
         )
+        if frames:
+            # at t = 0 the sequence is 4 copies of o_0; the next one is (o_0, o_0, o_0, o_1)
+            next_seq = torch.cat([seq[:, 1:], rows["next_pixels"].unsqueeze(1)], 1)
+            out["pixels"] = rows["pixels"]
+            out["next"] = TensorDict({
+                "pixels": rows["next_pixels"], "pixels_seq": next_seq,
+                "observation": rows["next_observation"], "reward": rows["reward"],
+                "terminated": rows["terminated"], "truncated": rows["truncated"], "done": rows["done"],
+                "step_count": rows["step_count"] + 1, "episode_length": rows["episode_length"],
+            }, batch_size=[idx.shape[0]])
         return out if keys is None else out.select(*keys)
 
     def next_sequence_index(self, length: int = SEQ_LEN) -> tuple[torch.Tensor, torch.Tensor]:

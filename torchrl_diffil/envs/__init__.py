@@ -2,4 +2,4 @@
 from .registry import make_backend, make_env  # noqa: F401  (sets MUJOCO_GL first)
 from .backends import REACHER_TARGETS, Camera, PhysicsInstability, reacher_mjcf  # noqa: F401
 from .core import MujocoTaskEnv  # noqa: F401
-from .specs import ENV_SPECS, PAPER_RESULTS, SCENARIOS, EnvSpec, check_env_id, check_scenario_id  # noqa: F401
+from .specs import ALL_SCENARIOS, ENV_SPECS, PAPER_RESULTS, SANITY_SCENARIOS, SCENARIOS, EnvSpec, check_env_id, check_scenario_id  # noqa: F401

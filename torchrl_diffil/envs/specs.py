@@ -71,6 +71,14 @@ SCENARIOS: dict[str, tuple[str, str]] = {
     ]
 }
 
+#: Same-domain sanity scenarios (not in the paper): source = target, so a learner that fails here
+#: points at the imitation pipeline, one that succeeds here but not cross-domain at the domain
+#: adaptation (issue "recipe"). Their YAMLs reuse a Table-1 scenario's hyperparameters.
+SANITY_SCENARIOS: dict[str, tuple[str, str]] = {"pend-to-pend": ("pend", "pend")}
+
+#: every scenario the recipe accepts: Table 1's, then the sanity ones
+ALL_SCENARIOS: dict[str, tuple[str, str]] = {**SCENARIOS, **SANITY_SCENARIOS}
+
 #: Table 1 of the paper: scenario -> method -> (mean, std) of the final return.
 PAPER_RESULTS: dict[str, dict[str, tuple[float, float]]] = {
     "ip-to-idp": {"diffil": (9358.51, 0.8558), "d3il": (9300.23, 271.39), "degail": (479.40, 173.06), "gwil": (461.79, 64.80), "tpil": (174.52, 52.30)},
@@ -103,4 +111,4 @@ def check_env_id(env_id: str) -> str:
 
 def check_scenario_id(scenario_id: str) -> str:
     """Return the normalised scenario id, or raise ``KeyError`` listing the valid ids."""
-    return _check("scenario id", scenario_id, SCENARIOS)
+    return _check("scenario id", scenario_id, ALL_SCENARIOS)

@@ -501,7 +501,13 @@ class DIFFILLoss(LossModule):
             total = total + w_s * seq_term
         return total
 
-    def _encode(self, tensordict: TensorDictBase) -> _Features:
+    def encode(self, tensordict: TensorDictBase) -> _Features:
+        """Per-frame and sequence features of the four buffers' ``pixels_seq`` (one encoder pass).
+
+        Pass the result to :meth:`critic_loss` and :meth:`generator_loss` (``features=``) to
+        share one pass between a critic step and the generator step on the same batch: the
+        encoder does not change in between, and the critics only see detached features.
+        """
         keys = self.tensor_keys
         models = self.models
         expected = (models.seq_len, *models.encoder.image_shape)
@@ -628,29 +634,33 @@ class DIFFILLoss(LossModule):
         return out
 
     # --- public entry points ---------------------------------------------------------------
-    def critic_loss(self, tensordict: TensorDictBase) -> TensorDict:
-        """Critic terms only (Eq. A.1 with GP), on features computed under ``torch.no_grad()``.
+    def critic_loss(self, tensordict: TensorDictBase, features: _Features | None = None) -> TensorDict:
+        """Critic terms only (Eq. A.1 with GP), on features computed under ``torch.no_grad()``
+        (or on ``features`` from :meth:`encode`, detached here).
 
         Returns ``loss_critic`` and the diagnostics ``wasserstein_frame``/``wasserstein_seq``
         and ``gradient_penalty``. Gradients reach only ``D_f`` and ``D_s``.
         """
-        with torch.no_grad():
-            feats = self._encode(tensordict)
-        return TensorDict(self._critic_terms(feats), batch_size=[])
+        if features is None:
+            with torch.no_grad():
+                features = self.encode(tensordict)
+        return TensorDict(self._critic_terms(features), batch_size=[])
 
-    def generator_loss(self, tensordict: TensorDictBase) -> TensorDict:
-        """Encoder-side terms (Eqs. A.2-A.5).
+    def generator_loss(self, tensordict: TensorDictBase, features: _Features | None = None) -> TensorDict:
+        """Encoder-side terms (Eqs. A.2-A.5), on a fresh encoder pass or on ``features``
+        from :meth:`encode` (with their graph).
 
         Returns ``loss_generator``, ``loss_reconstruction``, ``loss_consistency``,
         ``loss_label_seq`` (training ``p``, ``q^S``, ``q^T``, ``F_s``), ``loss_label_frame``
         (training ``F_f`` only) and the label diagnostics. No gradient reaches the critics.
         """
-        feats = self._encode(tensordict)
-        return TensorDict(self._generator_terms(tensordict, feats), batch_size=[])
+        if features is None:
+            features = self.encode(tensordict)
+        return TensorDict(self._generator_terms(tensordict, features), batch_size=[])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """All terms from one encoder pass; the sum of the ``loss_*`` entries is a valid objective."""
-        feats = self._encode(tensordict)
+        feats = self.encode(tensordict)
         out = self._critic_terms(feats)
         out.update(self._generator_terms(tensordict, feats))
         return TensorDict(out, batch_size=[])

@@ -10,10 +10,17 @@ import numpy as np
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-__all__ = ["td_from_state", "evaluate_policy", "atomic_save", "safe_load", "seed_everything", "rng_state", "set_rng_state"]
+__all__ = ["adam", "td_from_state", "evaluate_policy", "atomic_save", "safe_load", "seed_everything", "rng_state", "set_rng_state"]
 
 
 @torch.no_grad()
+def adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel (one kernel per step instead of a Python loop over the
+    parameters; on CPU torch otherwise picks the per-tensor loop, ~15% of a SAC update here).
+    Same update rule; results differ from the loop only by float rounding."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
 def evaluate_policy(env, policy, episodes: int, max_steps: int) -> list[float]:
     """Returns of ``episodes`` deterministic episodes (true env reward, summed)."""
     returns = []

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from ..envs import ENV_SPECS, SCENARIOS
+from ..envs import ALL_SCENARIOS, ENV_SPECS
 
 __all__ = ["ScenarioConfig", "BudgetConfig", "DIFFILRunConfig", "ConfigError", "validate", "METHOD_NAMES"]
 
@@ -91,10 +91,10 @@ def _fail(key, value, why):
 def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
     """Check ids and ranges; raise :class:`ConfigError` naming the key and the valid choices."""
     s, b = cfg.scenario, cfg.budget
-    if s.id not in SCENARIOS:
-        _fail("scenario.id", s.id, f"unknown scenario; valid: {', '.join(SCENARIOS)}")
-    if (s.source, s.target) != SCENARIOS[s.id]:
-        _fail("scenario.source/target", (s.source, s.target), f"scenario {s.id} is {SCENARIOS[s.id]}")
+    if s.id not in ALL_SCENARIOS:
+        _fail("scenario.id", s.id, f"unknown scenario; valid: {', '.join(ALL_SCENARIOS)}")
+    if (s.source, s.target) != ALL_SCENARIOS[s.id]:
+        _fail("scenario.source/target", (s.source, s.target), f"scenario {s.id} is {ALL_SCENARIOS[s.id]}")
     for key in ("source", "target"):
         if getattr(s, key) not in ENV_SPECS:
             _fail(f"scenario.{key}", getattr(s, key), f"unknown env; valid: {', '.join(ENV_SPECS)}")

@@ -34,13 +34,14 @@ from ..modules import make_diffil_models
 from ..modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
 from ..objectives import DIFFILLoss
 from ..transforms import DIFFILReward
-from .common import atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
+from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
 from .config import DIFFILRunConfig
 
 __all__ = ["DIFFILTrainer", "NonFiniteError", "BUFFER_NAMES"]
 
 BUFFER_NAMES = ("source_expert", "source_random", "target_random", "target_learner")
 _MODEL_KEYS = ("pixels_seq", "step_count", "episode_length")
+_SAC_COLUMNS = ("observation", "action", "next_observation", "done", "terminated")
 
 
 class NonFiniteError(FloatingPointError):
@@ -84,9 +85,9 @@ class DIFFILTrainer:
             lambda_label_frame=s.lambda_label_frame, gp_scaled_by_disc=s.gp_scaled_by_disc,
         )
         self.reward = DIFFILReward.from_loss(self.loss, frame_index=cfg.reward_frame_index)
-        self.opt_critic = torch.optim.Adam(self.models.critic_parameters(), lr=s.model_lr)
-        self.opt_generator = torch.optim.Adam(self.models.generator_parameters(), lr=s.model_lr)
-        self.opt_frame_label = torch.optim.Adam(self.models.frame_label_parameters(), lr=s.model_lr)
+        self.opt_critic = adam(self.models.critic_parameters(), s.model_lr)
+        self.opt_generator = adam(self.models.generator_parameters(), s.model_lr)
+        self.opt_frame_label = adam(self.models.frame_label_parameters(), s.model_lr)
         # --- target learner (SAC on true target states) -----------------------------------------
         spec_t = ENV_SPECS[s.target]
         self.env = make_env(s.target, seed=cfg.seed, episode="learner", image_size=self.image_size,
@@ -97,7 +98,7 @@ class DIFFILTrainer:
         self.critic = make_sac_critic(spec_t.state_dim, spec_t.action_dim)
         self.sac_loss, self.target_updater = make_sac_loss(self.actor, self.critic, gamma=cfg.gamma, tau=cfg.tau)
         self.sac_loss.to(self.device)
-        self.opt_sac = torch.optim.Adam(self.sac_loss.parameters(), lr=cfg.sac_lr)
+        self.opt_sac = adam(self.sac_loss.parameters(), cfg.sac_lr)
         self.generator = torch.Generator().manual_seed(cfg.seed)
         # --- state -------------------------------------------------------------------------------
         self.epoch = 0
@@ -155,15 +156,19 @@ class DIFFILTrainer:
         self.models.train()
         for k in range(1, s.model_train_num + 1):
             td = self.model_batch()
+            generator_step = k % n == 0
             with self._autocast():
-                out = self.loss.critic_loss(td)
+                # on a generator step one encoder pass (with its graph) serves both the critic
+                # step (detached features; the encoder is unchanged by it) and the generator
+                feats = self.loss.encode(td) if generator_step else None
+                out = self.loss.critic_loss(td, features=feats)
             if self._check_finite(out, "critic_loss"):
                 self.opt_critic.zero_grad(set_to_none=True)
                 out["loss_critic"].backward()
                 self.opt_critic.step()
-            if k % n == 0:
+            if generator_step:
                 with self._autocast():
-                    gen = self.loss.generator_loss(td)
+                    gen = self.loss.generator_loss(td, features=feats)
                 if self._check_finite(gen, "generator_loss"):
                     total = sum(v for key, v in gen.items() if key.startswith("loss_"))
                     self.opt_generator.zero_grad(set_to_none=True)
@@ -203,11 +208,13 @@ class DIFFILTrainer:
         logs: dict[str, list] = {}
         for _ in range(self.cfg.scenario.rl_train_num):
             idx = buf.sample_indices(self.cfg.rl_batch_size, self.generator)
-            rows = data[idx]
+            # index only the state-side columns: gathering whole rows would copy their frames
+            # too (1.7 ms of the ~17 ms update, measured)
+            obs, act, next_obs, done, term = (data.get(k)[idx] for k in _SAC_COLUMNS)
             batch = TensorDict({
-                "observation": rows["observation"], "action": rows["action"],
-                "next": {"observation": rows["next_observation"], "reward": rewards[idx.to(rewards.device)],
-                         "done": rows["done"], "terminated": rows["terminated"]},
+                "observation": obs, "action": act,
+                "next": {"observation": next_obs, "reward": rewards[idx.to(rewards.device)],
+                         "done": done, "terminated": term},
             }, batch_size=[idx.shape[0]]).to(self.device)
             out = self.sac_loss(batch)
             if not self._check_finite(out, "SAC loss"):

@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from ..envs import ENV_SPECS, check_env_id, make_env
 from ..modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
-from .common import td_from_state, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
+from .common import adam, td_from_state, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
 
 __all__ = ["ExpertConfig", "train_sac_expert", "load_expert_actor"]
 
@@ -52,7 +52,7 @@ def _build(cfg: ExpertConfig):
     init_lazy(actor, spec.state_dim, env.action_spec)
     critic = make_sac_critic(spec.state_dim, spec.action_dim)
     loss, target_updater = make_sac_loss(actor, critic, gamma=cfg.gamma, tau=cfg.tau)
-    optim = torch.optim.Adam(loss.parameters(), lr=cfg.lr)
+    optim = adam(loss.parameters(), cfg.lr)
     return env, actor, loss, target_updater, optim
 
 
