@@ -7,8 +7,9 @@ Measures, in the same process and run (issue "Performance"):
 1. ``epoch``: wall time of full DIFF-IL epochs at ``pend-to-cs`` paper settings (model batch
    128 per buffer, 100 model steps with the 5:1 schedule, 1,000 SAC updates, 1,000 env steps,
    rewards from the current models), fp32 + channels_last and with bf16 autocast, with the
-   per-phase breakdown. The datasets are smaller than the paper's 50K (the per-epoch work
-   does not depend on their size, except the B^TL relabel, measured at 50K in 3).
+   per-phase breakdown. B^TL holds 50K transitions as at the paper's settings (so the epoch
+   includes relabelling 50K rows); the static datasets are 5K (the per-epoch work does not
+   depend on their size).
 2. ``env``: rendered target-env steps/s through TorchRL vs a raw persistent-renderer loop.
 3. ``relabel``: relabelling a 50K B^TL from per-frame features encoded once vs re-encoding
    each sampled SAC batch's sequences (1,000 batches of 256), and that both give the same
@@ -38,6 +39,7 @@ from tensordict import TensorDict  # noqa: E402
 
 def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int, threads: int) -> dict:
     from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
+    from torchrl_diffil.data import load_or_build_dataset
     from torchrl_diffil.trainers.diffil import DIFFILTrainer
     import tempfile
 
@@ -45,11 +47,14 @@ def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int
     cfg = DIFFILRunConfig(
         scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", lambda_disc=50, lambda_gen=0.5),
         budget=BudgetConfig(name="bench", epochs=epochs, dataset_size=dataset_size, tl_buffer_size=50_000,
-                            tl_init_size=dataset_size, eval_every=10_000, eval_episodes=1),
+                            tl_init_size=0, eval_every=10_000, eval_episodes=1),
         out_dir=out, data_dir=data_dir, progress=False, bf16=bf16, threads_model=threads,
     )
     tr = DIFFILTrainer(cfg, out)
-    tr._fill_initial_tl()
+    # a full 50K B^TL, as at the paper's settings (the relabel cost grows with it): random
+    # target transitions, here the cached 50K B^TR dataset instead of a fresh 50K collection
+    full = load_or_build_dataset("cs", "random", size=50_000, seed=0, image_size=32, data_dir=data_dir, progress=False)
+    tr.buffers["target_learner"].extend(full.data[:50_000].to_tensordict())
     rows = []
     for _ in range(epochs):
         t0 = time.perf_counter()
@@ -221,6 +226,39 @@ def bench_rss() -> dict:
     return {"peak_rss_mb": float(out.stdout.split()[-1]), "buffers": "cs expert, cs random, pend random (memmap) + B^TL 50K in RAM, 32 px"}
 
 
+def markdown(res: dict) -> str:
+    """The README's performance table from a throughput JSON."""
+    rows = ["| measure | target | measured | met |", "| --- | --- | --- | --- |"]
+    t = res.get("targets", {})
+
+    def row(name, target, value, key):
+        met = t.get(key)
+        rows.append(f"| {name} | {target} | {value} | {'yes' if met else 'no' if met is not None else '—'} |")
+
+    for k, label in (("epoch_fp32", "fp32 + channels_last"), ("epoch_bf16", "bf16 autocast (opt-in)")):
+        if k in res:
+            b = res[k]["best"]
+            rows.append(f"| pend-to-cs epoch, {label}, B^TL {b['tl_size'] // 1000}K | ≤ 60 s | {b['epoch_s']:.1f} s "
+                        f"(model {b['model_s']:.1f}, relabel {b['relabel_s']:.1f}, SAC {b['sac_s']:.1f}, "
+                        f"collect {b['collect_s']:.1f}) | {'yes' if b['epoch_s'] <= 60 else 'no'} |")
+    if "env" in res:
+        e = res["env"]
+        row("rendered env steps/s, TorchRL / raw loop (cs, 32 px)", "≥ 0.8",
+            f"{e['torchrl_env_steps_per_s']:.0f} / {e['raw_loop_steps_per_s']:.0f} = {e['ratio']:.2f}", "env_ratio_ge_0.8")
+    if "relabel" in res:
+        r = res["relabel"]
+        row("relabel 50K B^TL: per-batch re-encoding / bulk", "≥ 10x",
+            f"{r['per_batch_s_for_epoch']:.0f} s / {r['bulk_s']:.1f} s = {r['speedup']:.0f}x "
+            f"(max reward diff {r['max_abs_reward_diff']:.1e})", "relabel_speedup_ge_10")
+    if "sac" in res:
+        r = res["sac"]
+        row("SAC updates/s, torchrl SACLoss / plain PyTorch", "≥ 0.7",
+            f"{r['torchrl_updates_per_s']:.0f} / {r['plain_updates_per_s']:.0f} = {r['ratio']:.2f}", "sac_ratio_ge_0.7")
+    if "rss" in res and "peak_rss_mb" in res["rss"]:
+        row("peak RSS, four 50K pendulum-family buffers", "≤ 4 GB", f"{res['rss']['peak_rss_mb'] / 1024:.2f} GB", "rss_le_4gb")
+    return "\n".join(rows)
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=str(ROOT / "benchmarks/results/throughput.json"))
@@ -228,7 +266,11 @@ def main():
     p.add_argument("--data-dir", default=None)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--skip", nargs="*", default=[], choices=["epoch", "env", "relabel", "sac", "rss"])
+    p.add_argument("--table", action="store_true", help="print the markdown table of an existing --out JSON")
     a = p.parse_args()
+    if a.table:
+        print(markdown(json.loads(Path(a.out).read_text())))
+        return
     res = {"machine": {"platform": platform.platform(), "processor": platform.machine(),
                        "cpus": len(__import__("os").sched_getaffinity(0)), "torch": torch.__version__}}
     q = a.quick
@@ -261,7 +303,7 @@ def main():
     }
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(res, indent=2))
-    print(json.dumps(res["targets"], indent=1))
+    print(markdown(res))
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
     python recipes/install_expert.py --env cs --from runs/expert/cs      # a trained SAC expert
     python recipes/install_expert.py --env pend --scripted               # the scripted swing-up
+    python recipes/install_expert.py --table                             # README table of shipped experts
 
 Writes ``torchrl_diffil/experts/<env>.json`` (kind, training record, mean/std return of 10
 deterministic episodes next to a uniform random policy's, on the expert episode length) and,
@@ -24,13 +25,21 @@ from torchrl_diffil.trainers.common import evaluate_policy
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", required=True)
+    p.add_argument("--env")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--from", dest="run_dir", help="output dir of recipes/train_expert.py")
     src.add_argument("--scripted", action="store_true")
+    src.add_argument("--table", action="store_true", help="print the markdown table of the shipped experts")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=12345)
     a = p.parse_args(argv)
+    if a.table:
+        from torchrl_diffil.data.experts import expert_table
+
+        print(expert_table())
+        return
+    if a.env is None:
+        p.error("--env is required to install an expert")
     env_id = check_env_id(a.env)
     H = ENV_SPECS[env_id].expert_episode_length
     EXPERTS_DIR.mkdir(parents=True, exist_ok=True)

@@ -233,3 +233,18 @@ def test_concurrent_builds_share_one_dataset(tmp_path):
     assert all(p.returncode == 0 for p in procs), [o[1][-500:] for o in outs]
     assert outs[0][0].split()[-1] == outs[1][0].split()[-1]
     assert len([d for d in tmp_path.iterdir() if d.is_dir()]) == 1
+
+
+def test_expert_table_lists_every_shipped_expert():
+    import json
+
+    from torchrl_diffil.data.experts import EXPERTS_DIR, expert_table
+
+    table = expert_table()
+    shipped = sorted(EXPERTS_DIR.glob("*.json"))
+    assert len(table.splitlines()) == 2 + len(shipped)
+    for path in shipped:
+        r = json.loads(path.read_text())
+        row = next(line for line in table.splitlines() if line.startswith(f"| {path.stem} |"))
+        assert f"{r['expert_return_mean']:.1f} ± {r['expert_return_std']:.1f}" in row
+        assert f"{r['random_return_mean']:.1f} ± {r['random_return_std']:.1f}" in row

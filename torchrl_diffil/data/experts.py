@@ -20,9 +20,9 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from ..envs import check_env_id
+from ..envs import ENV_SPECS, check_env_id
 
-__all__ = ["EXPERTS_DIR", "PendulumSwingUp", "load_expert", "expert_info", "expert_fingerprint"]
+__all__ = ["expert_table", "EXPERTS_DIR", "PendulumSwingUp", "load_expert", "expert_info", "expert_fingerprint"]
 
 EXPERTS_DIR = Path(__file__).resolve().parent.parent / "experts"
 
@@ -65,6 +65,31 @@ def expert_info(env_id: str) -> dict:
             f"`python recipes/install_expert.py --env {env_id} --from runs/expert/{env_id}`."
         )
     return json.loads(path.read_text())
+
+
+def expert_table() -> str:
+    """Markdown table of every shipped expert: kind, budget, expert vs random return (the
+    README's table; ``python recipes/install_expert.py --table``). MuJoCo returns also per step."""
+    rows = ["| source env | kind | budget | expert return | random return |", "| --- | --- | --- | --- | --- |"]
+    for env_id, spec in ENV_SPECS.items():
+        path = EXPERTS_DIR / f"{env_id}.json"
+        if not path.exists():
+            continue
+        r = json.loads(path.read_text())
+        if r["kind"] == "sac":
+            t = r["training"]
+            kind, budget = "torchrl SAC on states", f"{t['steps'] // 1000}K env steps, {t['wall_time_s'] / 60:.0f} min"
+        else:
+            kind, budget = f"scripted ({r['controller']})", "—"
+        cells = []
+        for who in ("expert", "random"):
+            m, sd = r[f"{who}_return_mean"], r[f"{who}_return_std"]
+            cell = f"{m:.1f} ± {sd:.1f}"
+            if spec.family == "mujoco":
+                cell += f" ({m / r['episode_length']:.2f}/step)"
+            cells.append(cell)
+        rows.append(f"| {env_id} | {kind} | {budget} | {cells[0]} | {cells[1]} |")
+    return "\n".join(rows)
 
 
 def expert_fingerprint(env_id: str) -> str:
