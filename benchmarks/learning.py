@@ -44,18 +44,18 @@ def cmd_summarize(a, extra):
     import torchrl_diffil  # noqa: F401
     from torchrl_diffil.analysis.curves import plot_learning_curve
     from torchrl_diffil.data.experts import expert_info
-    from torchrl_diffil.envs import PAPER_RESULTS, SCENARIOS
+    from torchrl_diffil.envs import ALL_SCENARIOS, PAPER_RESULTS
 
     out = run_dir(a.scenario, a.method, a.seed, a.tag)
     m = json.loads((out / "metrics.json").read_text())
-    target = SCENARIOS[a.scenario][1]
+    target = ALL_SCENARIOS[a.scenario][1]
     refs = {}
     try:
         info = expert_info(target)
         refs = {"target expert": info["expert_return_mean"], "target random policy": info["random_return_mean"]}
     except FileNotFoundError:
         pass
-    paper = PAPER_RESULTS[a.scenario]
+    paper = PAPER_RESULTS.get(a.scenario, {})  # none for the same-domain sanity scenarios
     summary = {
         "scenario": a.scenario, "method": a.method, "tag": a.tag, "seed": m["seed"],
         "epochs_done": m["epochs_done"], "epochs_planned": m["epochs_planned"],
@@ -67,12 +67,13 @@ def cmd_summarize(a, extra):
                                               "model/acc_seq_source_expert", "model/acc_seq_target_learner",
                                               "model/frame_label_target_learner")} for r in m["history"]],
         "eval_returns": m["eval_returns"], "references": refs,
-        "paper": {"diffil": paper["diffil"], "d3il": paper["d3il"]},
+        "paper": {k: paper[k] for k in ("diffil", "d3il") if k in paper},
         "config": m["config"], "machine": {"platform": platform.platform(), "processor": platform.machine()},
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"learning_{_name(a)}.json").write_text(json.dumps(summary, indent=2))
-    refs["paper DIFF-IL"] = paper["diffil"][0]
+    if "diffil" in paper:
+        refs["paper DIFF-IL"] = paper["diffil"][0]
     plot_learning_curve(m, RESULTS / f"learning_{_name(a)}.png", refs)
     print(json.dumps({k: summary[k] for k in ("scenario", "epochs_done", "env_steps", "wall_time_s",
                                               "final_return_last10_mean", "best_epoch_return")}, indent=1))
