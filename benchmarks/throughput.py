@@ -176,17 +176,16 @@ def _plain_sac(obs_dim, act_dim, batch, steps):
     return steps / (time.perf_counter() - t0)
 
 
-def bench_sac(steps: int) -> dict:
+def _torchrl_sac_rate(obs_dim: int, act_dim: int, batch: int, steps: int, vmap: bool) -> float:
     from torchrl.data import Bounded
 
     from torchrl_diffil.modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
     from torchrl_diffil.trainers.common import adam
 
-    obs_dim, act_dim, batch = 17, 6, 256
     spec = Bounded(-torch.ones(act_dim), torch.ones(act_dim), (act_dim,))
     actor = make_sac_actor(obs_dim, spec)
     init_lazy(actor, obs_dim, spec)
-    loss, upd = make_sac_loss(actor, make_sac_critic(obs_dim, act_dim))
+    loss, upd = make_sac_loss(actor, make_sac_critic(obs_dim, act_dim), vmap=vmap)
     opt = adam(loss.parameters(), 3e-4)
     td = TensorDict({"observation": torch.randn(batch, obs_dim), "action": torch.rand(batch, act_dim) * 2 - 1,
                      "next": {"observation": torch.randn(batch, obs_dim), "reward": torch.randn(batch, 1),
@@ -201,9 +200,18 @@ def bench_sac(steps: int) -> dict:
         (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
         opt.step()
         upd.step()
-    torchrl_rate = steps / (time.perf_counter() - t0)
+    return steps / (time.perf_counter() - t0)
+
+
+def bench_sac(steps: int) -> dict:
+    """torchrl SACLoss (the library's settings: vmap over the twin Q-nets) vs plain PyTorch,
+    same networks, batch and fused Adam; the loop-over-Q-nets variant for reference."""
+    obs_dim, act_dim, batch = 17, 6, 256
+    torchrl_rate = _torchrl_sac_rate(obs_dim, act_dim, batch, steps, vmap=True)
     plain_rate = _plain_sac(obs_dim, act_dim, batch, steps)
-    return {"torchrl_updates_per_s": torchrl_rate, "plain_updates_per_s": plain_rate, "ratio": torchrl_rate / plain_rate}
+    novmap_rate = _torchrl_sac_rate(obs_dim, act_dim, batch, steps, vmap=False)
+    return {"torchrl_updates_per_s": torchrl_rate, "plain_updates_per_s": plain_rate, "ratio": torchrl_rate / plain_rate,
+            "torchrl_no_vmap_updates_per_s": novmap_rate}
 
 
 _RSS_CODE = """

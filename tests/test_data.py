@@ -156,8 +156,11 @@ def test_buffer_matches_online_pixels_seq():
 
 
 def test_shipped_experts_load_safely_and_act():
+    from torchrl_diffil.envs import SCENARIOS
+
     shipped = sorted(p.stem for p in EXPERTS_DIR.glob("*.json"))
-    assert "pend" in shipped
+    # every source env of Table 1 ships an expert (the datasets issue)
+    assert {source for source, _ in SCENARIOS.values()} <= set(shipped)
     for env_id in shipped:
         info = expert_info(env_id)
         assert info["expert_return_mean"] > info["random_return_mean"]
