@@ -4,6 +4,8 @@
     python benchmarks/learning.py run --scenario cs-to-pend -- budget=paper budget.tl_init_size=10000
     # summarise what the run has done so far (any time, also while it runs)
     python benchmarks/learning.py summarize --scenario cs-to-pend
+    # the README table from committed results
+    python benchmarks/learning.py table -- cs-to-pend_gp_in_disc pend-to-cs pend-to-pend
 
 Writes ``benchmarks/results/learning_<scenario>.json`` (returns per epoch, env steps, wall
 time, config, seed, random-policy and expert returns of the target for reference, how far
@@ -80,9 +82,24 @@ def cmd_summarize(a, extra):
     return 0
 
 
+def cmd_table(a, extra):
+    """The README's learning-evidence table from the committed result JSONs (``extra``: names)."""
+    print("| run | epochs done (of 300) | learner env steps | wall time | mean of last 10 eval episodes "
+          "| best epoch | target random / expert | paper DIFF-IL |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for name in extra:
+        r = json.loads((RESULTS / f"learning_{name}.json").read_text())
+        refs, paper = r["references"], r["paper"].get("diffil")
+        ref = f"{refs.get('target random policy', float('nan')):.1f} / {refs.get('target expert', float('nan')):.1f}"
+        print(f"| {name} | {r['epochs_done']} | {r['env_steps']:,} | {r['wall_time_s'] / 60:.0f} min "
+              f"| {r['final_return_last10_mean']:.1f} | {r['best_epoch_return']:.0f} | {ref} "
+              f"| {f'{paper[0]:.1f} ± {paper[1]:.1f}' if paper else '— (sanity run)'} |")
+    return 0
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("command", choices=["run", "summarize"])
+    p.add_argument("command", choices=["run", "summarize", "table"])
     p.add_argument("--scenario", default="cs-to-pend")
     p.add_argument("--method", default="diffil")
     p.add_argument("--seed", type=int, default=0)
@@ -93,7 +110,7 @@ def main():
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1:]
     a = p.parse_args(argv)
-    sys.exit(cmd_run(a, extra) if a.command == "run" else cmd_summarize(a, extra))
+    sys.exit({"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table}[a.command](a, extra))
 
 
 if __name__ == "__main__":
