@@ -72,10 +72,9 @@ def expert_table() -> str:
     README's table; ``python recipes/install_expert.py --table``). MuJoCo returns also per step."""
     rows = ["| source env | kind | budget | expert return | random return |", "| --- | --- | --- | --- | --- |"]
     for env_id, spec in ENV_SPECS.items():
-        path = EXPERTS_DIR / f"{env_id}.json"
-        if not path.exists():
+        if not (EXPERTS_DIR / f"{env_id}.json").exists():
             continue
-        r = json.loads(path.read_text())
+        r = expert_info(env_id)
         if r["kind"] == "sac":
             t = r["training"]
             kind, budget = "torchrl SAC on states", f"{t['steps'] // 1000}K env steps, {t['wall_time_s'] / 60:.0f} min"
