@@ -13,7 +13,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 __all__ = ["adam", "td_from_state", "evaluate_policy", "atomic_save", "safe_load", "seed_everything", "rng_state", "set_rng_state"]
 
 
-@torch.no_grad()
 def adam(params, lr: float) -> torch.optim.Adam:
     """Adam with the fused kernel (one kernel per step instead of a Python loop over the
     parameters; on CPU torch otherwise picks the per-tensor loop, ~15% of a SAC update here).
@@ -21,6 +20,7 @@ def adam(params, lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
+@torch.no_grad()
 def evaluate_policy(env, policy, episodes: int, max_steps: int) -> list[float]:
     """Returns of ``episodes`` deterministic episodes (true env reward, summed)."""
     returns = []
