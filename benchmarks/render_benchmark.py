@@ -1,6 +1,7 @@
 """Rendered env steps/s for every env: our TorchRL pipeline vs a raw loop vs the default path.
 
-Three numbers per env, measured in the same run, one process, random uniform actions:
+Three numbers per env, measured in the same run, one process, random uniform actions (the
+first two in alternating blocks of 100 steps, so that both see the same machine drift):
 
 * ``torchrl_env``: ``make_env(env_id)`` stepped through TorchRL (``env.rollout`` with a
   uniform random policy, auto-resets included, as the dataset collection runs it): physics + ``MujocoRender`` + ``CatFrames`` + StepCounter + TensorDict work.
@@ -30,7 +31,8 @@ from torchrl_diffil.envs.backends import DMCBackend
 from torchrl_diffil.modules.sac import make_random_policy
 
 
-def _raw_loop(env_id: str, steps: int, flags_off: bool) -> float:
+def _raw_stepper(env_id: str, flags_off: bool):
+    """A function running ``n`` raw steps (physics + persistent renderer, numpy only)."""
     backend = make_backend(env_id)
     size = ENV_SPECS[env_id].image_size
     rng = np.random.default_rng(0)
@@ -50,28 +52,73 @@ def _raw_loop(env_id: str, steps: int, flags_off: bool) -> float:
             return renderer.render()
 
     render()
-    t0 = time.perf_counter()
-    for i in range(steps):
-        a = rng.uniform(backend.action_low, backend.action_high)
-        try:
-            _, _, term = backend.step(a)
-        except Exception:
-            term = True
-        if term or (i + 1) % ENV_SPECS[env_id].random_episode_length == 0:
-            backend.reset(i)
-        render()
-    return steps / (time.perf_counter() - t0)
+    count = [0]
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            a = rng.uniform(backend.action_low, backend.action_high)
+            try:
+                _, _, term = backend.step(a)
+            except Exception:
+                term = True
+            count[0] += 1
+            if term or count[0] % ENV_SPECS[env_id].random_episode_length == 0:
+                backend.reset(count[0])
+            render()
+
+    return run
 
 
-def _torchrl_env(env_id: str, steps: int) -> float:
+def _torchrl_stepper(env_id: str):
+    """A function running ``n`` steps of ``make_env(env_id)`` through TorchRL (auto-resets)."""
     env = make_env(env_id, seed=0, episode="random")
     policy = make_random_policy(env.action_spec)
     env.rollout(3, policy)
+
+    def run(n: int) -> None:
+        env.rollout(n, policy, break_when_any_done=False)  # auto-resets, as collectors do
+
+    run.close = env.close
+    return run
+
+
+def _rate(run, steps: int) -> float:
     t0 = time.perf_counter()
-    env.rollout(steps, policy, break_when_any_done=False)  # auto-resets, as collectors do
-    rate = steps / (time.perf_counter() - t0)
-    env.close()
+    run(steps)
+    return steps / (time.perf_counter() - t0)
+
+
+def _raw_loop(env_id: str, steps: int, flags_off: bool) -> float:
+    return _rate(_raw_stepper(env_id, flags_off), steps)
+
+
+def _torchrl_env(env_id: str, steps: int) -> float:
+    run = _torchrl_stepper(env_id)
+    rate = _rate(run, steps)
+    run.close()
     return rate
+
+
+def interleaved_rates(env_id: str, steps: int, block: int = 100) -> tuple[float, float]:
+    """(TorchRL, raw) steps/s measured in alternating blocks of ``block`` steps.
+
+    Software rendering on a shared 2-core machine drifts by +-15% over seconds; alternating
+    short blocks exposes both loops to the same drift, so their ratio is stable.
+    """
+    trl, raw = _torchrl_stepper(env_id), _raw_stepper(env_id, flags_off=True)
+    t_trl = t_raw = 0.0
+    done = 0
+    while done < steps:
+        n = min(block, steps - done)
+        t0 = time.perf_counter()
+        trl(n)
+        t1 = time.perf_counter()
+        raw(n)
+        t_raw += time.perf_counter() - t1
+        t_trl += t1 - t0
+        done += n
+    trl.close()
+    return steps / t_trl, steps / t_raw
 
 
 def main(argv=None):
@@ -87,8 +134,7 @@ def main(argv=None):
     for env_id in a.envs:
         r = {
             "image_size": ENV_SPECS[env_id].image_size,
-            "torchrl_env": _torchrl_env(env_id, a.steps),
-            "raw_loop": _raw_loop(env_id, a.steps, flags_off=True),
+            **dict(zip(("torchrl_env", "raw_loop"), interleaved_rates(env_id, a.steps))),
             "default_render": _raw_loop(env_id, a.default_steps, flags_off=False),
         }
         r["ratio_to_raw"] = r["torchrl_env"] / r["raw_loop"]

@@ -82,11 +82,11 @@ def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int
 
 def bench_env(steps: int) -> dict:
     sys.path.insert(0, str(ROOT / "benchmarks"))
-    from render_benchmark import _raw_loop, _torchrl_env
+    from render_benchmark import interleaved_rates
 
-    t = _torchrl_env("cs", steps)
-    r = _raw_loop("cs", steps, flags_off=True)
-    return {"env": "cs", "torchrl_env_steps_per_s": t, "raw_loop_steps_per_s": r, "ratio": t / r}
+    t, r = interleaved_rates("cs", steps)
+    return {"env": "cs", "torchrl_env_steps_per_s": t, "raw_loop_steps_per_s": r, "ratio": t / r,
+            "method": "alternating blocks of 100 steps, same process"}
 
 
 def bench_relabel(n: int, rl_steps: int, batch: int) -> dict:

@@ -62,7 +62,8 @@ class MujocoTaskEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         obs = self.backend.reset(int(self._rng.integers(2**31 - 1)))
-        return TensorDict({"observation": self._obs_tensor(obs), **self._flags(False, False)}, batch_size=[])
+        return TensorDict({"observation": self._obs_tensor(obs), **self._flags(False, False)}, batch_size=[],
+                          device=self.device)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy()
@@ -80,4 +81,7 @@ class MujocoTaskEnv(EnvBase):
                 **self._flags(terminated, truncated),
             },
             batch_size=[],
+            # on the env's device: a device-less result is moved with a whole-tensordict
+            # ``.to`` when EnvBase.step nests it under "next" (~0.25 ms a step, measured)
+            device=self.device,
         )

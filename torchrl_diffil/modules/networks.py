@@ -34,6 +34,8 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from tensordict.utils import NestedKey
 from torch import nn
 
+from .fused import conv_leaky_relu
+
 __all__ = [
     "Encoder",
     "Decoder",
@@ -177,8 +179,10 @@ class Encoder(nn.Module):
             )
         self._check_shape(images)
         batch_shape = images.shape[:-3]
-        x = _to_memory_format(images.reshape(-1, *self.image_shape), self.channels_last)
-        h = self.convs(x).flatten(1)
+        h = _to_memory_format(images.reshape(-1, *self.image_shape), self.channels_last)
+        for conv, act in zip(self.convs[0::2], self.convs[1::2]):
+            h = conv_leaky_relu(h, conv, act)  # = act(conv(h)), one fused oneDNN call on CPU
+        h = h.flatten(1)
         return self.fc(h).reshape(*batch_shape, self.feature_dim)
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
