@@ -125,8 +125,11 @@ def bench_relabel(n: int, rl_steps: int, batch: int) -> dict:
             "max_abs_reward_diff": err, "batches_timed": k, "rl_steps": rl_steps, "batch": batch}
 
 
-def _plain_sac(obs_dim, act_dim, batch, steps):
-    """A minimal plain-PyTorch SAC update of the same 256x256 networks (the reference)."""
+def _plain_sac(obs_dim, act_dim, batch):
+    """A minimal plain-PyTorch SAC update of the same 256x256 networks (the reference).
+
+    Returns ``run(n)``, which performs ``n`` updates.
+    """
     import torch.nn as nn
 
     from torchrl_diffil.trainers.common import adam
@@ -153,30 +156,33 @@ def _plain_sac(obs_dim, act_dim, batch, steps):
 
     o, a, r, o2 = torch.randn(batch, obs_dim), torch.rand(batch, act_dim) * 2 - 1, torch.randn(batch, 1), torch.randn(batch, obs_dim)
     d = torch.zeros(batch, 1)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        alpha = log_alpha.exp()
-        with torch.no_grad():
-            a2, lp2 = sample(o2)
-            x2 = torch.cat([o2, a2], -1)
-            y = r + 0.99 * (1 - d) * (torch.min(q1t(x2), q2t(x2)) - alpha * lp2)
-        x = torch.cat([o, a], -1)
-        lq = 0.5 * ((q1(x) - y) ** 2).mean() + 0.5 * ((q2(x) - y) ** 2).mean()
-        an, lp = sample(o)
-        xn = torch.cat([o, an], -1)
-        la = (alpha.detach() * lp - torch.min(q1(xn), q2(xn))).mean()
-        lal = -(log_alpha * (lp.detach() + target_entropy)).mean()
-        opt.zero_grad()
-        (lq + la + lal).backward()
-        opt.step()
-        with torch.no_grad():
-            for net, tgt in ((q1, q1t), (q2, q2t)):
-                for p, pt in zip(net.parameters(), tgt.parameters()):
-                    pt.lerp_(p, 0.005)
-    return steps / (time.perf_counter() - t0)
+
+    def run(steps: int) -> None:
+        for _ in range(steps):
+            alpha = log_alpha.exp()
+            with torch.no_grad():
+                a2, lp2 = sample(o2)
+                x2 = torch.cat([o2, a2], -1)
+                y = r + 0.99 * (1 - d) * (torch.min(q1t(x2), q2t(x2)) - alpha * lp2)
+            x = torch.cat([o, a], -1)
+            lq = 0.5 * ((q1(x) - y) ** 2).mean() + 0.5 * ((q2(x) - y) ** 2).mean()
+            an, lp = sample(o)
+            xn = torch.cat([o, an], -1)
+            la = (alpha.detach() * lp - torch.min(q1(xn), q2(xn))).mean()
+            lal = -(log_alpha * (lp.detach() + target_entropy)).mean()
+            opt.zero_grad()
+            (lq + la + lal).backward()
+            opt.step()
+            with torch.no_grad():
+                for net, tgt in ((q1, q1t), (q2, q2t)):
+                    for p, pt in zip(net.parameters(), tgt.parameters()):
+                        pt.lerp_(p, 0.005)
+
+    return run
 
 
-def _torchrl_sac_rate(obs_dim: int, act_dim: int, batch: int, steps: int, vmap: bool) -> float:
+def _torchrl_sac(obs_dim: int, act_dim: int, batch: int, vmap: bool):
+    """The library's torchrl SAC update (``make_sac_loss``); returns ``run(n)``."""
     from torchrl.data import Bounded
 
     from torchrl_diffil.modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
@@ -191,27 +197,42 @@ def _torchrl_sac_rate(obs_dim: int, act_dim: int, batch: int, steps: int, vmap: 
                      "next": {"observation": torch.randn(batch, obs_dim), "reward": torch.randn(batch, 1),
                               "done": torch.zeros(batch, 1, dtype=torch.bool),
                               "terminated": torch.zeros(batch, 1, dtype=torch.bool)}}, [batch])
-    for _ in range(10):
-        out = loss(td)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        out = loss(td)
-        opt.zero_grad()
-        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
-        opt.step()
-        upd.step()
-    return steps / (time.perf_counter() - t0)
+
+    def run(steps: int) -> None:
+        for _ in range(steps):
+            out = loss(td)
+            opt.zero_grad()
+            (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+            opt.step()
+            upd.step()
+
+    return run
 
 
-def bench_sac(steps: int) -> dict:
-    """torchrl SACLoss (the library's settings: vmap over the twin Q-nets) vs plain PyTorch,
-    same networks, batch and fused Adam; the loop-over-Q-nets variant for reference."""
+def bench_sac(steps: int, block: int = 50) -> dict:
+    """torchrl SACLoss (the library's settings: the twin Q-nets in a loop) vs plain PyTorch,
+    same networks, batch and fused Adam; the ``vmap``-over-Q-nets variant for reference.
+
+    The three run in alternating blocks of ``block`` updates after a warm-up, so that the
+    machine's drift (+-15% over minutes here) hits all three alike.
+    """
     obs_dim, act_dim, batch = 17, 6, 256
-    torchrl_rate = _torchrl_sac_rate(obs_dim, act_dim, batch, steps, vmap=True)
-    plain_rate = _plain_sac(obs_dim, act_dim, batch, steps)
-    novmap_rate = _torchrl_sac_rate(obs_dim, act_dim, batch, steps, vmap=False)
-    return {"torchrl_updates_per_s": torchrl_rate, "plain_updates_per_s": plain_rate, "ratio": torchrl_rate / plain_rate,
-            "torchrl_no_vmap_updates_per_s": novmap_rate}
+    runs = {"torchrl": _torchrl_sac(obs_dim, act_dim, batch, vmap=False),
+            "plain": _plain_sac(obs_dim, act_dim, batch),
+            "torchrl_vmap": _torchrl_sac(obs_dim, act_dim, batch, vmap=True)}
+    elapsed = dict.fromkeys(runs, 0.0)
+    for run in runs.values():
+        run(10)
+    for _ in range(max(1, steps // block)):
+        for name, run in runs.items():
+            t0 = time.perf_counter()
+            run(block)
+            elapsed[name] += time.perf_counter() - t0
+    n = max(1, steps // block) * block
+    rate = {k: n / v for k, v in elapsed.items()}
+    return {"torchrl_updates_per_s": rate["torchrl"], "plain_updates_per_s": rate["plain"],
+            "ratio": rate["torchrl"] / rate["plain"], "torchrl_vmap_updates_per_s": rate["torchrl_vmap"],
+            "method": f"alternating blocks of {block} updates, same process"}
 
 
 _RSS_CODE = """

@@ -251,3 +251,34 @@ def test_expert_table_lists_every_shipped_expert():
         row = next(line for line in table.splitlines() if line.startswith(f"| {path.stem} |"))
         assert f"{r['expert_return_mean']:.1f} ± {r['expert_return_std']:.1f}" in row
         assert f"{r['random_return_mean']:.1f} ± {r['random_return_std']:.1f}" in row
+
+
+def test_sac_loss_same_values_with_and_without_vmap():
+    """The twin Q-nets looped (the default, faster here) or vmapped: same losses and gradients."""
+    from torchrl.data import Bounded
+
+    from torchrl_diffil.modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
+
+    obs_dim, act_dim, b = 5, 2, 32
+    spec = Bounded(-torch.ones(act_dim), torch.ones(act_dim), (act_dim,))
+    g = torch.Generator().manual_seed(0)
+    td = TensorDict({"observation": torch.randn(b, obs_dim, generator=g), "action": torch.rand(b, act_dim, generator=g),
+                     "next": {"observation": torch.randn(b, obs_dim, generator=g), "reward": torch.randn(b, 1, generator=g),
+                              "done": torch.zeros(b, 1, dtype=torch.bool), "terminated": torch.zeros(b, 1, dtype=torch.bool)}},
+                    [b])
+    results = []
+    for vmap in (True, False):
+        torch.manual_seed(0)
+        actor = make_sac_actor(obs_dim, spec)
+        init_lazy(actor, obs_dim, spec)
+        loss, _ = make_sac_loss(actor, make_sac_critic(obs_dim, act_dim), vmap=vmap)
+        torch.manual_seed(1)  # the actions sampled inside the loss
+        out = loss(td.clone())
+        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+        results.append((out, {n: p.grad.clone() for n, p in loss.named_parameters() if p.grad is not None}))
+    (out_v, g_v), (out_l, g_l) = results
+    for k in ("loss_actor", "loss_qvalue", "loss_alpha"):
+        torch.testing.assert_close(out_v[k], out_l[k], rtol=1e-5, atol=1e-6)
+    assert g_v.keys() == g_l.keys() and len(g_v) > 0
+    for n in g_v:
+        torch.testing.assert_close(g_v[n], g_l[n], rtol=1e-4, atol=1e-6, msg=n)

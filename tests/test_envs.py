@@ -177,3 +177,28 @@ def test_frame_sequence_in_replay_buffer():
     sample = rb.sample()
     out = cat(sample.reshape(1, -1).clone().refine_names(None, "time"))
     assert torch.equal(out["pixels_seq"].reshape(online.shape), online)
+
+
+_FRAMES_CODE = """
+import hashlib, torch, torchrl_diffil
+from torchrl_diffil.envs import make_env
+torch.manual_seed(0)
+env = make_env("cs", seed=3, episode="random")
+td = env.rollout(20, break_when_any_done=False)
+print(hashlib.sha256(td["pixels"].numpy().tobytes()).hexdigest())
+"""
+
+
+def test_single_threaded_software_rendering_gives_the_same_frames():
+    """The package's LP_NUM_THREADS=0 default (render in the calling thread) only changes speed."""
+    import os
+    import subprocess
+    import sys
+
+    def digest(threads):
+        env = {**os.environ, "LP_NUM_THREADS": threads}
+        out = subprocess.run([sys.executable, "-c", _FRAMES_CODE], capture_output=True, text=True, env=env,
+                             timeout=300, check=True)
+        return out.stdout.split()[-1]
+
+    assert digest("0") == digest("2")

@@ -27,11 +27,15 @@ class MujocoTaskEnv(EnvBase):
     A diverging simulation (dm_control ``PhysicsError``, non-finite state) ends the episode as
     *truncated* instead of crashing the run; ``physics_failures`` counts such episodes.
 
+    ``device=None`` (default): device-less tensordicts, the cheap choice on CPU (tensordicts
+    that carry a device pay a check per entry: ~10% of a rendered step, measured); pass a
+    device to get tensors there.
+
     Seeding: :meth:`set_seed` seeds a numpy generator that draws one integer seed per reset,
     so the same seed gives the same sequence of initial states (and the same frames).
     """
 
-    def __init__(self, backend: Backend, env_id: str = "", device="cpu"):
+    def __init__(self, backend: Backend, env_id: str = "", device=None):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.backend = backend
         self.env_id = env_id

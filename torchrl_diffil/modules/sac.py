@@ -40,11 +40,13 @@ def make_sac_critic(obs_dim: int, act_dim: int, hidden=SAC_HIDDEN, obs_key="obse
 
 
 def make_sac_loss(actor, critic, *, gamma: float = 0.99, tau: float = 0.005, alpha_init: float = 1.0,
-                  target_entropy="auto", vmap: bool = True):
+                  target_entropy="auto", vmap: bool = False):
     """TorchRL ``SACLoss`` (twin Q, auto-tuned entropy) and its EMA target updater.
 
-    ``vmap=False`` evaluates the two Q-nets in a loop instead of ``torch.vmap`` (same values;
-    ``benchmarks/throughput.py`` measures both)."""
+    ``vmap=False`` (default) evaluates the two Q-nets in a loop, ``vmap=True`` with
+    ``torch.vmap``: the same values (tested). For these 256-unit nets on CPU the loop is the
+    faster one (56 vs 50 updates/s, interleaved in one run; ``benchmarks/throughput.py``
+    measures both)."""
     loss = SACLoss(actor_network=actor, qvalue_network=critic, num_qvalue_nets=2, loss_function="l2",
                    delay_actor=False, delay_qvalue=True, alpha_init=alpha_init, target_entropy=target_entropy,
                    deactivate_vmap=not vmap)

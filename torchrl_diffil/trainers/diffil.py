@@ -90,8 +90,7 @@ class DIFFILTrainer:
         self.opt_frame_label = adam(self.models.frame_label_parameters(), s.model_lr)
         # --- target learner (SAC on true target states) -----------------------------------------
         spec_t = ENV_SPECS[s.target]
-        self.env = make_env(s.target, seed=cfg.seed, episode="learner", image_size=self.image_size,
-                            device="cpu")
+        self.env = make_env(s.target, seed=cfg.seed, episode="learner", image_size=self.image_size)
         self.eval_env = make_env(s.target, from_pixels=False, seed=cfg.seed + 10_000, episode="learner")
         self.actor = make_sac_actor(spec_t.state_dim, self.env.action_spec)
         init_lazy(self.actor, spec_t.state_dim, self.env.action_spec)
@@ -120,8 +119,13 @@ class DIFFILTrainer:
     def _collect(self) -> None:
         if self._collector is None:
             self.env.set_seed(self.cfg.seed + 1000 + self.epoch)
+            # the policy runs where the actor lives: a different policy_device would make the
+            # collector act with its own copy of the actor, which SAC updates never reach
+            on_cpu = self.device.type == "cpu"
             self._collector = Collector(self.env, self.actor, frames_per_batch=self.cfg.budget.env_steps_per_epoch,
-                                        total_frames=-1, reset_at_each_iter=False, device="cpu",
+                                        total_frames=-1, reset_at_each_iter=False,
+                                        policy_device=None if on_cpu else self.device, env_device=None,
+                                        storing_device=None if on_cpu else "cpu",
                                         auto_register_policy_transforms=False)
             self._collector_iter = iter(self._collector)
         batch = next(self._collector_iter)
@@ -215,7 +219,11 @@ class DIFFILTrainer:
                 "observation": obs, "action": act,
                 "next": {"observation": next_obs, "reward": rewards[idx.to(rewards.device)],
                          "done": done, "terminated": term},
-            }, batch_size=[idx.shape[0]]).to(self.device)
+            }, batch_size=[idx.shape[0]])
+            if self.device.type != "cpu":
+                # on CPU the batch stays device-less: SACLoss runs ~1.6 ms (10%) slower per
+                # update on a tensordict that carries a device (per-entry device checks)
+                batch = batch.to(self.device)
             out = self.sac_loss(batch)
             if not self._check_finite(out, "SAC loss"):
                 continue
