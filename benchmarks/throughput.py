@@ -37,6 +37,24 @@ import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 
+def reference_ms(threads: int = 2) -> float:
+    """A fixed plain-PyTorch workload (conv + LeakyReLU forward, fp32): the host's state.
+
+    This machine is a shared VM whose speed drifts (the same work varies by up to 1.5x over
+    an hour); recording this next to every epoch lets timings from different runs be compared.
+    """
+    torch.set_num_threads(threads)
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(512, 16, 32, 32, generator=g)
+    w = torch.randn(16, 16, 3, 3, generator=g)
+    with torch.no_grad():
+        torch.nn.functional.leaky_relu(torch.nn.functional.conv2d(x, w, padding=1))
+        t0 = time.perf_counter()
+        for _ in range(10):
+            torch.nn.functional.leaky_relu(torch.nn.functional.conv2d(x, w, padding=1))
+    return (time.perf_counter() - t0) / 10 * 1e3
+
+
 def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int, threads: int) -> dict:
     from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
     from torchrl_diffil.data import load_or_build_dataset
@@ -57,6 +75,7 @@ def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int
     tr.buffers["target_learner"].extend(full.data[:50_000].to_tensordict())
     rows = []
     for _ in range(epochs):
+        ref = reference_ms(threads)
         t0 = time.perf_counter()
         torch.set_num_threads(threads)
         tm = time.perf_counter()
@@ -73,11 +92,12 @@ def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int
         tr._collect()
         tc = time.perf_counter() - tc
         rows.append({"epoch_s": time.perf_counter() - t0, "model_s": tm, "relabel_s": tl, "sac_s": tr_, "collect_s": tc,
-                     "tl_size": len(tr.buffers["target_learner"])})
+                     "tl_size": len(tr.buffers["target_learner"]), "reference_ms": ref})
     if tr._collector is not None:
         tr._collector.shutdown()
     best = min(rows, key=lambda r: r["epoch_s"])
-    return {"bf16": bf16, "threads_model": threads, "epochs": rows, "best": best}
+    times = sorted(r["epoch_s"] for r in rows)
+    return {"bf16": bf16, "threads_model": threads, "epochs": rows, "best": best, "median_epoch_s": times[len(times) // 2]}
 
 
 def bench_env(steps: int) -> dict:
@@ -267,9 +287,12 @@ def markdown(res: dict) -> str:
     for k, label in (("epoch_fp32", "fp32 + channels_last"), ("epoch_bf16", "bf16 autocast (opt-in)")):
         if k in res:
             b = res[k]["best"]
-            rows.append(f"| pend-to-cs epoch, {label}, B^TL {b['tl_size'] // 1000}K | ≤ 60 s | {b['epoch_s']:.1f} s "
+            med = res[k].get("median_epoch_s")
+            extra = f"; median of {len(res[k]['epochs'])} {med:.1f} s" if med is not None else ""
+            ref = f", reference {b['reference_ms']:.0f} ms" if "reference_ms" in b else ""
+            rows.append(f"| pend-to-cs epoch, {label}, B^TL {b['tl_size'] // 1000}K | ≤ 60 s | best {b['epoch_s']:.1f} s "
                         f"(model {b['model_s']:.1f}, relabel {b['relabel_s']:.1f}, SAC {b['sac_s']:.1f}, "
-                        f"collect {b['collect_s']:.1f}) | {'yes' if b['epoch_s'] <= 60 else 'no'} |")
+                        f"collect {b['collect_s']:.1f}{ref}){extra} | {'yes' if b['epoch_s'] <= 60 else 'no'} |")
     if "env" in res:
         e = res["env"]
         row("rendered env steps/s, TorchRL / raw loop (cs, 32 px)", "≥ 0.8",
@@ -316,9 +339,9 @@ def main():
         res["env"] = bench_env(300 if q else 1000)
         print("env", res["env"], flush=True)
     if "epoch" not in a.skip:
-        res["epoch_fp32"] = bench_epoch(False, 1 if q else 2, a.data_dir, 2000 if q else 5000, a.threads)
+        res["epoch_fp32"] = bench_epoch(False, 1 if q else 3, a.data_dir, 2000 if q else 5000, a.threads)
         print("epoch fp32", res["epoch_fp32"]["best"], flush=True)
-        res["epoch_bf16"] = bench_epoch(True, 1 if q else 2, a.data_dir, 2000 if q else 5000, a.threads)
+        res["epoch_bf16"] = bench_epoch(True, 1 if q else 3, a.data_dir, 2000 if q else 5000, a.threads)
         print("epoch bf16", res["epoch_bf16"]["best"], flush=True)
     if "rss" not in a.skip:
         res["rss"] = bench_rss()
