@@ -37,24 +37,6 @@ import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 
-def reference_ms(threads: int = 2) -> float:
-    """A fixed plain-PyTorch workload (conv + LeakyReLU forward, fp32): the host's state.
-
-    This machine is a shared VM whose speed drifts (the same work varies by up to 1.5x over
-    an hour); recording this next to every epoch lets timings from different runs be compared.
-    """
-    torch.set_num_threads(threads)
-    g = torch.Generator().manual_seed(0)
-    x = torch.randn(512, 16, 32, 32, generator=g)
-    w = torch.randn(16, 16, 3, 3, generator=g)
-    with torch.no_grad():
-        torch.nn.functional.leaky_relu(torch.nn.functional.conv2d(x, w, padding=1))
-        t0 = time.perf_counter()
-        for _ in range(10):
-            torch.nn.functional.leaky_relu(torch.nn.functional.conv2d(x, w, padding=1))
-    return (time.perf_counter() - t0) / 10 * 1e3
-
-
 def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int, threads: int) -> dict:
     from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
     from torchrl_diffil.data import load_or_build_dataset
@@ -75,7 +57,6 @@ def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int
     tr.buffers["target_learner"].extend(full.data[:50_000].to_tensordict())
     rows = []
     for _ in range(epochs):
-        ref = reference_ms(threads)
         t0 = time.perf_counter()
         torch.set_num_threads(threads)
         tm = time.perf_counter()
@@ -92,7 +73,7 @@ def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int
         tr._collect()
         tc = time.perf_counter() - tc
         rows.append({"epoch_s": time.perf_counter() - t0, "model_s": tm, "relabel_s": tl, "sac_s": tr_, "collect_s": tc,
-                     "tl_size": len(tr.buffers["target_learner"]), "reference_ms": ref})
+                     "tl_size": len(tr.buffers["target_learner"])})
     if tr._collector is not None:
         tr._collector.shutdown()
     best = min(rows, key=lambda r: r["epoch_s"])
@@ -289,10 +270,9 @@ def markdown(res: dict) -> str:
             b = res[k]["best"]
             med = res[k].get("median_epoch_s")
             extra = f"; median of {len(res[k]['epochs'])} {med:.1f} s" if med is not None else ""
-            ref = f", reference {b['reference_ms']:.0f} ms" if "reference_ms" in b else ""
             rows.append(f"| pend-to-cs epoch, {label}, B^TL {b['tl_size'] // 1000}K | ≤ 60 s | best {b['epoch_s']:.1f} s "
                         f"(model {b['model_s']:.1f}, relabel {b['relabel_s']:.1f}, SAC {b['sac_s']:.1f}, "
-                        f"collect {b['collect_s']:.1f}{ref}){extra} | {'yes' if b['epoch_s'] <= 60 else 'no'} |")
+                        f"collect {b['collect_s']:.1f}){extra} | {'yes' if b['epoch_s'] <= 60 else 'no'} |")
     if "env" in res:
         e = res["env"]
         row("rendered env steps/s, TorchRL / raw loop (cs, 32 px)", "≥ 0.8",
