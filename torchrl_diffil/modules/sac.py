@@ -45,7 +45,7 @@ def make_sac_loss(actor, critic, *, gamma: float = 0.99, tau: float = 0.005, alp
 
     ``vmap=False`` (default) evaluates the two Q-nets in a loop, ``vmap=True`` with
     ``torch.vmap``: the same values (tested). For these 256-unit nets on CPU the loop is the
-    faster one (56 vs 50 updates/s, interleaved in one run; ``benchmarks/throughput.py``
+    faster one (e.g. 70 vs 65 updates/s, interleaved in one run; ``benchmarks/throughput.py``
     measures both)."""
     loss = SACLoss(actor_network=actor, qvalue_network=critic, num_qvalue_nets=2, loss_function="l2",
                    delay_actor=False, delay_qvalue=True, alpha_init=alpha_init, target_entropy=target_entropy,
