@@ -22,7 +22,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must precede any mujoco/d
 
 from torchrl.envs import Compose, StepCounter, TransformedEnv  # noqa: E402
 
-from ..transforms.pixels import SEQ_LEN, MujocoRender, frame_sequence  # noqa: E402
+from ..transforms.pixels import SEQ_LEN, MujocoRender, frame_sequence_transforms  # noqa: E402
 from .backends import Camera, DMCBackend, GymBackend, ReacherBackend  # noqa: E402
 from .core import MujocoTaskEnv  # noqa: E402
 from .specs import ENV_SPECS, check_env_id  # noqa: E402
@@ -88,7 +88,8 @@ def make_env(env_id: str, *, from_pixels: bool = True, seed: int | None = None,
     """Build one of the paper's environments as a TorchRL ``TransformedEnv``.
 
     The pipeline is ``MujocoTaskEnv`` -> ``StepCounter(max_steps)`` -> (if ``from_pixels``)
-    ``MujocoRender`` -> ``UnsqueezeTransform`` + ``CatFrames`` (``pixels_seq``).
+    ``MujocoRender`` -> ``UnsqueezeTransform`` -> ``CatFrames`` (``pixels_seq``), one flat
+    ``Compose``.
 
     Args:
         env_id: one of ``ENV_SPECS`` (``ip, idp, re2, re3, pend, cs, acrobot, cheetah,
@@ -114,7 +115,7 @@ def make_env(env_id: str, *, from_pixels: bool = True, seed: int | None = None,
     transforms = [StepCounter(max_steps=spec.episode_length(episode))]
     if from_pixels:
         transforms.append(MujocoRender(image_size or spec.image_size, **render_kwargs))
-        transforms.append(frame_sequence(n=frame_stack))
+        transforms.extend(frame_sequence_transforms(n=frame_stack))
     env = TransformedEnv(base, Compose(*transforms))
     if seed is not None:
         env.set_seed(seed)

@@ -1,3 +1,3 @@
 """TorchRL transforms: pixel rendering, frame sequences, the DIFF-IL learned reward."""
-from .pixels import SEQ_LEN, MujocoRender, frame_sequence  # noqa: F401
+from .pixels import SEQ_LEN, MujocoRender, frame_sequence, frame_sequence_transforms  # noqa: F401
 from .reward import DIFFILReward, relabel_rewards_from_features  # noqa

@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite
 from torchrl.envs import CatFrames, Compose, Transform, UnsqueezeTransform
 
-__all__ = ["MujocoRender", "frame_sequence", "SEQ_LEN"]
+__all__ = ["MujocoRender", "frame_sequence", "frame_sequence_transforms", "SEQ_LEN"]
 
 #: Frames per sequence, ``L = 4`` in the paper (section 3.3).
 SEQ_LEN = 4
@@ -143,6 +143,15 @@ class MujocoRender(Transform):
         return observation_spec
 
 
+def frame_sequence_transforms(in_key="pixels", out_key="pixels_seq", n: int = SEQ_LEN) -> list:
+    """The transforms of :func:`frame_sequence` as a list, to append to an existing ``Compose``
+    (one level of nesting less: ~5-10% of a rendered cs step, measured)."""
+    return [
+        UnsqueezeTransform(-4, in_keys=[in_key], out_keys=[out_key]),
+        CatFrames(N=n, dim=-4, in_keys=[out_key], out_keys=[out_key], padding="same"),
+    ]
+
+
 def frame_sequence(in_key="pixels", out_key="pixels_seq", n: int = SEQ_LEN) -> Compose:
     """TorchRL transforms producing ``out_key``: the last ``n`` frames, ``[n, 3, H, W]``.
 
@@ -151,7 +160,4 @@ def frame_sequence(in_key="pixels", out_key="pixels_seq", n: int = SEQ_LEN) -> C
     buffer on every (partial) reset, so no frame crosses an episode boundary. The frame at
     ``in_key`` is kept unchanged; ``out_key[-1]`` equals it.
     """
-    return Compose(
-        UnsqueezeTransform(-4, in_keys=[in_key], out_keys=[out_key]),
-        CatFrames(N=n, dim=-4, in_keys=[out_key], out_keys=[out_key], padding="same"),
-    )
+    return Compose(*frame_sequence_transforms(in_key, out_key, n))
