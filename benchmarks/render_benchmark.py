@@ -92,33 +92,15 @@ def _raw_loop(env_id: str, steps: int, flags_off: bool) -> float:
     return _rate(_raw_stepper(env_id, flags_off), steps)
 
 
-def _torchrl_env(env_id: str, steps: int) -> float:
-    run = _torchrl_stepper(env_id)
-    rate = _rate(run, steps)
-    run.close()
-    return rate
-
-
 def interleaved_rates(env_id: str, steps: int, block: int = 100) -> tuple[float, float]:
-    """(TorchRL, raw) steps/s measured in alternating blocks of ``block`` steps.
+    """(TorchRL, raw) steps/s measured in alternating blocks of ``block`` steps (software
+    rendering on this shared 2-core VM drifts by +-15% over seconds)."""
+    from _timing import interleaved_rates as _interleaved
 
-    Software rendering on a shared 2-core machine drifts by +-15% over seconds; alternating
-    short blocks exposes both loops to the same drift, so their ratio is stable.
-    """
     trl, raw = _torchrl_stepper(env_id), _raw_stepper(env_id, flags_off=True)
-    t_trl = t_raw = 0.0
-    done = 0
-    while done < steps:
-        n = min(block, steps - done)
-        t0 = time.perf_counter()
-        trl(n)
-        t1 = time.perf_counter()
-        raw(n)
-        t_raw += time.perf_counter() - t1
-        t_trl += t1 - t0
-        done += n
+    rates = _interleaved({"torchrl": trl, "raw": raw}, steps, block)
     trl.close()
-    return steps / t_trl, steps / t_raw
+    return rates["torchrl"], rates["raw"]
 
 
 def main(argv=None):

@@ -31,6 +31,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import torchrl_diffil  # noqa: E402,F401
 import torch  # noqa: E402
@@ -82,7 +83,6 @@ def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int
 
 
 def bench_env(steps: int) -> dict:
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     from render_benchmark import interleaved_rates
 
     t, r = interleaved_rates("cs", steps)
@@ -218,19 +218,14 @@ def bench_sac(steps: int, block: int = 50) -> dict:
     machine's drift (+-15% over minutes here) hits all three alike.
     """
     obs_dim, act_dim, batch = 17, 6, 256
+    from _timing import interleaved_rates
+
     runs = {"torchrl": _torchrl_sac(obs_dim, act_dim, batch, vmap=False),
             "plain": _plain_sac(obs_dim, act_dim, batch),
             "torchrl_vmap": _torchrl_sac(obs_dim, act_dim, batch, vmap=True)}
-    elapsed = dict.fromkeys(runs, 0.0)
     for run in runs.values():
         run(10)
-    for _ in range(max(1, steps // block)):
-        for name, run in runs.items():
-            t0 = time.perf_counter()
-            run(block)
-            elapsed[name] += time.perf_counter() - t0
-    n = max(1, steps // block) * block
-    rate = {k: n / v for k, v in elapsed.items()}
+    rate = interleaved_rates(runs, steps, block)
     return {"torchrl_updates_per_s": rate["torchrl"], "plain_updates_per_s": rate["plain"],
             "ratio": rate["torchrl"] / rate["plain"], "torchrl_vmap_updates_per_s": rate["torchrl_vmap"],
             "method": f"alternating blocks of {block} updates, same process"}
