@@ -4,6 +4,7 @@ import torch
 from torch import nn
 
 import torchrl_diffil.modules.fused as fused
+from _batches import diffil_batch
 from torchrl_diffil.modules import make_diffil_models
 from torchrl_diffil.objectives import DIFFILLoss
 
@@ -76,18 +77,9 @@ def _losses(models, td, use_fused, monkeypatch):
 @needs_fused
 def test_diffil_losses_and_gradients_unchanged_by_fusion(monkeypatch):
     """Same losses on a fixed batch, and the same gradients for every parameter (fp32)."""
-    from tensordict import TensorDict
-
     torch.manual_seed(0)
     models = make_diffil_models(32, channels_last=True)
-
-    def buffer(b=6):
-        return TensorDict(pixels_seq=torch.randint(0, 256, (b, 4, 3, 32, 32), dtype=torch.uint8),
-                          step_count=torch.randint(0, 50, (b, 1)), episode_length=torch.full((b, 1), 50),
-                          batch_size=[b])
-
-    td = TensorDict(source_expert=buffer(), source_random=buffer(), target_random=buffer(),
-                    target_learner=buffer(), batch_size=[])
+    td = diffil_batch(6)
     out_f, g_f = _losses(models, td, True, monkeypatch)
     out_p, g_p = _losses(models, td, False, monkeypatch)
     for k in out_p.keys():

@@ -5,6 +5,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from _batches import BUFFERS, diffil_batch, diffil_buffer
+
 from torchrl_diffil.modules import make_diffil_models
 from torchrl_diffil.objectives import (
     diffil_reward,
@@ -20,22 +22,16 @@ from torchrl_diffil.objectives import (
 )
 
 SIZE = 32
-BUFFERS = ("source_expert", "source_random", "target_random", "target_learner")
 FRAME_LABELS = [f"frame_label_{b}" for b in BUFFERS]
 NETS = ("encoder", "decoder_source", "decoder_target", "critic_frame", "critic_seq", "label_frame", "label_seq")
 
 
 def _buffer(b=4, H=50):
-    return TensorDict(
-        pixels_seq=torch.randint(0, 256, (b, 4, 3, SIZE, SIZE), dtype=torch.uint8),
-        step_count=torch.randint(0, H, (b, 1)),
-        episode_length=torch.full((b, 1), H),
-        batch_size=[b],
-    )
+    return diffil_buffer(b, H, SIZE)
 
 
 def _batch(b=4):
-    return TensorDict({name: _buffer(b) for name in BUFFERS}, batch_size=[])
+    return diffil_batch(b, SIZE)
 
 
 @pytest.fixture
@@ -391,14 +387,7 @@ def test_critic_separates_domains_and_generator_closes_the_gap():
 
 def test_numeric_shortcuts_keep_the_losses():
     """channels_last gives the same losses (float rounding); bf16 autocast stays close."""
-    from tensordict import TensorDict
-
-    def batch(b=6):
-        return TensorDict(pixels_seq=torch.randint(0, 256, (b, 4, 3, 32, 32), dtype=torch.uint8),
-                          step_count=torch.randint(0, 50, (b, 1)), episode_length=torch.full((b, 1), 50),
-                          batch_size=[b])
-
-    td = TensorDict({k: batch() for k in BUFFERS}, batch_size=[])
+    td = diffil_batch(6)
     results = {}
     for name, cl, bf16 in [("fp32", False, False), ("channels_last", True, False), ("bf16", True, True)]:
         torch.manual_seed(0)
