@@ -38,8 +38,14 @@ def test_smoke_run_outputs(smoke_run):
     assert len(m["eval_returns"]) == 1
     row = m["history"][0]
     for key in ("model/loss_critic", "model/wasserstein_frame", "model/acc_seq_source_expert",
-                "sac/loss_qvalue", "reward/mean", "eval/return", "time/wall_s"):
+                "sac/loss_qvalue", "reward/mean", "eval/return", "time/wall_s", "eval/final_mean",
+                "reward/frac_near_zero", "labels/max_mode_gap", "labels/product_target_learner_eval",
+                "grad_encoder/reconstruction", "health/failed"):
         assert key in row and row[key] == row[key], key  # present and not NaN
+    # every epoch says whether the run is healthy, in the metrics and on the console
+    assert isinstance(row["health/flags"], list) and row["health/verdict"] in res.stdout
+    assert m["health"]["epochs"] == 1 and isinstance(m["health"]["healthy_last"], bool)
+    assert m["final_eval"]["epoch"] == 1 and len(m["final_eval"]["returns"]) == 1
     assert (out / "checkpoint.pt").stat().st_size > 0
     assert (out / "learning_curve.png").stat().st_size > 1000
     assert (out / "logs" / "scalars" / "eval" / "return.csv").exists() or \
@@ -97,6 +103,8 @@ def test_kill_and_resume(tmp_path, data_dir):
     (["scenario.lamda_disc=3"], "lamda_disc"),
     (["budget.epochs=many"], "epochs"),
     (["logger=tensorboardx"], "valid: csv, wandb, none"),
+    (["reward_batchnorm=batch"], "valid: running, recalibrated"),
+    (["sac_alpha_init=0"], "sac_alpha_init"),
 ])
 def test_bad_config_fails_before_work(tmp_path, override, message):
     out = tmp_path / "bad"

@@ -13,6 +13,7 @@ device: cpu               # cpu | cuda
 critic_steps_per_generator_step: 5   # the paper's 5:1 critic:generator ratio (n = 5)
 rl_batch_size: 256
 sac_lr: 3.0e-4
+sac_alpha_init: 1.0       # SAC's initial entropy weight (torchrl's default 1.0)
 gamma: 0.99
 tau: 0.005
 reward_frame_index: next  # F_f sees o_{t+1} (main text) | current (o_t, appendix)
@@ -26,6 +27,9 @@ bf16: false               # opt-in bf16 autocast for the CNNs (changes numerics 
 threads_model: 2
 threads_rl: 1
 on_nan: stop              # stop | skip
+reward_batchnorm: running # label-net BatchNorm statistics the reward uses: running (torch's EMA) | recalibrated
+batchnorm_recalibration_batches: 4   # recalibrated: model batches of all four buffers the statistics come from
+health_grad_every: 5      # every n epochs: gradient norm each loss term sends into the encoder (0: off)
 
 hydra:
   output_subdir: null     # the run writes its own config.yaml into out_dir

@@ -285,6 +285,19 @@ class _BatchNormMLP(nn.Module):
             nn.Linear(300, 1),
         )
 
+    @torch.no_grad()
+    def set_batchnorm_statistics(self, x: torch.Tensor) -> None:
+        """Sets the BatchNorm running statistics to the mean and variance of ``x`` exactly.
+
+        Eval mode then normalises like training mode does on a batch drawn as ``x`` was,
+        instead of with an average of statistics of features the encoder has since moved
+        away from. Parameters and the train/eval mode are unchanged.
+        """
+        bn = self.net[0]
+        x = x.reshape(-1, self.in_dim).to(bn.running_mean.dtype)
+        bn.running_mean.copy_(x.mean(0))
+        bn.running_var.copy_(x.var(0, unbiased=True))
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.shape[-1] != self.in_dim:
             raise ValueError(

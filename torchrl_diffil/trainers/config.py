@@ -57,6 +57,8 @@ class BudgetConfig:
     env_steps_per_epoch: int = 1_000
     eval_every: int = 1
     eval_episodes: int = 2
+    final_eval_every: int = 10
+    final_eval_episodes: int = 10
 
 
 @dataclass
@@ -69,6 +71,7 @@ class DIFFILRunConfig:
     critic_steps_per_generator_step: int = 5
     rl_batch_size: int = 256
     sac_lr: float = 3e-4
+    sac_alpha_init: float = 1.0
     gamma: float = 0.99
     tau: float = 0.005
     reward_frame_index: str = "next"
@@ -82,6 +85,9 @@ class DIFFILRunConfig:
     threads_model: int = 2
     threads_rl: int = 1
     on_nan: str = "stop"
+    health_grad_every: int = 5
+    reward_batchnorm: str = "running"
+    batchnorm_recalibration_batches: int = 4
 
 
 def _fail(key, value, why):
@@ -116,15 +122,23 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
             _fail(f"budget.{f.name}", v, "must be positive")
     if b.tl_init_size > b.tl_buffer_size:
         _fail("budget.tl_init_size", b.tl_init_size, f"exceeds budget.tl_buffer_size = {b.tl_buffer_size}")
+    if cfg.health_grad_every < 0:
+        _fail("health_grad_every", cfg.health_grad_every, "must be >= 0 (0 turns the gradient diagnostic off)")
     for key in ("critic_steps_per_generator_step", "rl_batch_size", "threads_model", "threads_rl"):
         if getattr(cfg, key) <= 0:
             _fail(key, getattr(cfg, key), "must be positive")
+    if cfg.sac_lr <= 0 or cfg.sac_alpha_init <= 0:
+        _fail("sac_lr/sac_alpha_init", (cfg.sac_lr, cfg.sac_alpha_init), "must be > 0")
     if not 0 < cfg.gamma < 1:
         _fail("gamma", cfg.gamma, "must lie in (0, 1)")
     if not 0 < cfg.tau <= 1:
         _fail("tau", cfg.tau, "must lie in (0, 1]")
     if cfg.reward_frame_index not in ("next", "current"):
         _fail("reward_frame_index", cfg.reward_frame_index, "valid: next, current")
+    if cfg.reward_batchnorm not in ("running", "recalibrated"):
+        _fail("reward_batchnorm", cfg.reward_batchnorm, "valid: running, recalibrated")
+    if cfg.batchnorm_recalibration_batches <= 0:
+        _fail("batchnorm_recalibration_batches", cfg.batchnorm_recalibration_batches, "must be positive")
     if cfg.logger not in ("csv", "wandb", "none"):
         _fail("logger", cfg.logger, "valid: csv, wandb, none")
     if cfg.on_nan not in ("stop", "skip"):

@@ -36,6 +36,8 @@ from ..objectives import DIFFILLoss
 from ..transforms import DIFFILReward
 from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
 from .config import DIFFILRunConfig
+from .health import (encoder_gradient_norms, health_flags, health_summary, is_failure, label_means_by_mode,
+                     reward_distribution)
 
 __all__ = ["DIFFILTrainer", "NonFiniteError", "BUFFER_NAMES"]
 
@@ -95,16 +97,20 @@ class DIFFILTrainer:
         self.actor = make_sac_actor(spec_t.state_dim, self.env.action_spec)
         init_lazy(self.actor, spec_t.state_dim, self.env.action_spec)
         self.critic = make_sac_critic(spec_t.state_dim, spec_t.action_dim)
-        self.sac_loss, self.target_updater = make_sac_loss(self.actor, self.critic, gamma=cfg.gamma, tau=cfg.tau)
+        self.sac_loss, self.target_updater = make_sac_loss(self.actor, self.critic, gamma=cfg.gamma, tau=cfg.tau,
+                                                                alpha_init=cfg.sac_alpha_init)
         self.sac_loss.to(self.device)
         self.opt_sac = adam(self.sac_loss.parameters(), cfg.sac_lr)
         self.generator = torch.Generator().manual_seed(cfg.seed)
+        # diagnostics draw their own batches: turning them on or off leaves training unchanged
+        self.diag_generator = torch.Generator().manual_seed(cfg.seed + 7)
         # --- state -------------------------------------------------------------------------------
         self.epoch = 0
         self.env_steps = 0
         self.history: list[dict] = []
         self.eval_returns: list[float] = []
         self.wall = 0.0
+        self.final_eval: dict | None = None
         self._collector = None
 
     # ------------------------------------------------------------------------------ B^TL
@@ -133,9 +139,10 @@ class DIFFILTrainer:
         self.env_steps += batch.numel()
 
     # ------------------------------------------------------------------------------ models
-    def model_batch(self) -> TensorDict:
+    def model_batch(self, generator: torch.Generator | None = None) -> TensorDict:
         n = self.cfg.scenario.model_batch_size
-        return TensorDict({name: self.buffers[name].gather(self.buffers[name].sample_indices(n, self.generator),
+        generator = self.generator if generator is None else generator
+        return TensorDict({name: self.buffers[name].gather(self.buffers[name].sample_indices(n, generator),
                                                               keys=_MODEL_KEYS).to(self.device)
                            for name in BUFFER_NAMES}, batch_size=[])
 
@@ -188,6 +195,22 @@ class DIFFILTrainer:
 
     # ------------------------------------------------------------------------------ rewards
     @torch.no_grad()
+    def recalibrate_label_batchnorm(self) -> None:
+        """``reward_batchnorm=recalibrated``: before relabelling, set the label nets' BatchNorm
+        running statistics to those of features of a fresh batch of all four buffers (the
+        statistics the losses train the label nets with), so the reward's eval mode reads as
+        the training mode does (``docs/stability.md``)."""
+        n = self.cfg.batchnorm_recalibration_batches
+        seq, frame = [], []
+        with self._autocast():
+            for _ in range(n):
+                feats = self.loss.encode(self.model_batch(self.diag_generator))
+                seq.append(feats.seq.float())
+                frame.append(feats.frame.float())
+        self.models.label_seq.set_batchnorm_statistics(torch.cat(seq))
+        self.models.label_frame.set_batchnorm_statistics(torch.cat(frame))
+
+    @torch.no_grad()
     def relabel_target_learner(self) -> torch.Tensor:
         """Rewards ``[N, 1]`` of every ``B^TL`` row from features encoded once per frame."""
         buf = self.buffers["target_learner"]
@@ -204,6 +227,22 @@ class DIFFILTrainer:
         if not torch.isfinite(rewards).all():
             raise NonFiniteError(f"non-finite DIFF-IL reward at epoch {self.epoch}")
         return rewards
+
+    # ------------------------------------------------------------------------------ health
+    def health(self, rewards: torch.Tensor) -> dict:
+        """This epoch's diagnostics (:mod:`~torchrl_diffil.trainers.health`) on the models as
+        the reward uses them: label means in both BatchNorm modes on a fresh model batch, the
+        ``B^TL`` reward distribution and its correlation with the stored true reward, and every
+        ``health_grad_every`` epochs the gradient each loss term sends into the encoder."""
+        td = self.model_batch(self.diag_generator)
+        with self._autocast():
+            row = label_means_by_mode(self.loss, td, BUFFER_NAMES)
+            k, number = self.cfg.health_grad_every, self.epoch + 1
+            if k and (number == 1 or number % k == 0):
+                row.update(encoder_gradient_norms(self.loss, td))
+        true = self.buffers["target_learner"].data["reward"]
+        row.update(reward_distribution(rewards, true, self.reward.eps))
+        return row
 
     # ------------------------------------------------------------------------------ SAC
     def rl_phase(self, rewards: torch.Tensor) -> dict:
@@ -237,6 +276,20 @@ class DIFFILTrainer:
         return {f"sac/{k}": sum(v) / len(v) for k, v in logs.items()}
 
     # ------------------------------------------------------------------------------ loop
+    def _progress_line(self, row: dict) -> str:
+        """One line per epoch: returns, the reward's state and the health verdict."""
+        parts = [f"epoch {row['epoch']}"]
+        if "eval/return" in row:
+            parts.append(f"return {row['eval/return']:.1f} (last10 {row['eval/last10_mean']:.1f})")
+        if "eval/final_mean" in row:
+            parts.append(f"{self.cfg.budget.final_eval_episodes}-episode mean {row['eval/final_mean']:.1f}")
+        corr = row.get("reward/corr_true")
+        parts.append(f"reward {row['reward/mean']:.3g}+-{row['reward/std']:.2g}"
+                     + (f" r_true {corr:.2f}" if corr is not None else ""))
+        parts.append(f"W_seq {row.get('model/wasserstein_seq', float('nan')):.3g}")
+        parts.append("health: " + row["health/verdict"])
+        return " | ".join(parts)
+
     def run(self) -> dict:
         cfg, b = self.cfg, self.cfg.budget
         ckpt = self.run_dir / "checkpoint.pt"
@@ -252,7 +305,10 @@ class DIFFILTrainer:
             torch.set_num_threads(cfg.threads_model)
             row = self.model_phase()
             t_model = time.time() - te
+            if cfg.reward_batchnorm == "recalibrated":
+                self.recalibrate_label_batchnorm()
             rewards = self.relabel_target_learner()
+            row.update(self.health(rewards))
             torch.set_num_threads(cfg.threads_rl)
             t1 = time.time()
             row.update(self.rl_phase(rewards))
@@ -261,8 +317,7 @@ class DIFFILTrainer:
             self._collect()
             t_collect = time.time() - t1
             self.epoch += 1
-            row.update({"epoch": self.epoch, "env_steps": self.env_steps, "reward/mean": float(rewards.mean()),
-                        "reward/std": float(rewards.std()), "reward/max": float(rewards.max()),
+            row.update({"epoch": self.epoch, "env_steps": self.env_steps,
                         "time/model_s": t_model, "time/rl_s": t_rl, "time/collect_s": t_collect})
             if self.epoch % b.eval_every == 0 or self.epoch == b.epochs:
                 rets = evaluate_policy(self.eval_env, self.actor, b.eval_episodes, H)
@@ -270,7 +325,18 @@ class DIFFILTrainer:
                 row["eval/return"] = sum(rets) / len(rets)
                 row["eval/return_per_step"] = row["eval/return"] / H
                 row["eval/last10_mean"] = sum(self.eval_returns[-10:]) / len(self.eval_returns[-10:])
-                bar.set_postfix(eval_return=f"{row['eval/return']:.1f}")
+            if self.epoch % b.final_eval_every == 0 or self.epoch == b.epochs:
+                rets = evaluate_policy(self.eval_env, self.actor, b.final_eval_episodes, H)
+                row["eval/final_mean"] = sum(rets) / len(rets)
+                row["eval/final_std"] = float(torch.tensor(rets).std()) if len(rets) > 1 else 0.0
+                self.final_eval = {"epoch": self.epoch, "returns": rets, "mean": row["eval/final_mean"]}
+            flags = health_flags(row, self.history)
+            row["health/flags"] = flags
+            row["health/failed"] = float(any(is_failure(f) for f in flags))
+            row["health/verdict"] = "; ".join(flags) if flags else "healthy"
+            line = self._progress_line(row)
+            bar.set_postfix_str(line)
+            tqdm.write(line)
             self.wall = time.time() - t0
             row["time/wall_s"] = self.wall
             row["time/epoch_s"] = time.time() - te
@@ -294,9 +360,11 @@ class DIFFILTrainer:
             "opt_critic": self.opt_critic.state_dict(), "opt_generator": self.opt_generator.state_dict(),
             "opt_frame_label": self.opt_frame_label.state_dict(), "opt_sac": self.opt_sac.state_dict(),
             "target_learner": self.buffers["target_learner"].state_dict(), "rng": rng_state(),
-            "generator": self.generator.get_state(), "epoch": self.epoch, "env_steps": self.env_steps,
+            "generator": self.generator.get_state(), "diag_generator": self.diag_generator.get_state(),
+            "epoch": self.epoch, "env_steps": self.env_steps,
             "wall": self.wall, "eval_returns": torch.tensor(self.eval_returns, dtype=torch.float64),
             "history_json": torch.frombuffer(bytearray(json.dumps(self.history).encode()), dtype=torch.uint8),
+            "final_eval_json": torch.frombuffer(bytearray(json.dumps(self.final_eval).encode()), dtype=torch.uint8),
         }
 
     def save_checkpoint(self, path: str | Path) -> Path:
@@ -311,6 +379,10 @@ class DIFFILTrainer:
         self.buffers["target_learner"].load_state_dict(ck["target_learner"])
         set_rng_state(ck["rng"])
         self.generator.set_state(ck["generator"])
+        if "diag_generator" in ck:  # checkpoints written before the health diagnostics lack it
+            self.diag_generator.set_state(ck["diag_generator"])
+        if "final_eval_json" in ck:
+            self.final_eval = json.loads(bytes(ck["final_eval_json"].tolist()).decode())
         self.epoch, self.env_steps, self.wall = int(ck["epoch"]), int(ck["env_steps"]), float(ck["wall"])
         self.eval_returns = ck["eval_returns"].tolist()
         self.history = json.loads(bytes(ck["history_json"].tolist()).decode())
@@ -321,6 +393,7 @@ class DIFFILTrainer:
             "scenario": self.cfg.scenario.id, "method": self.cfg.method, "seed": self.cfg.seed,
             "epochs_done": self.epoch, "epochs_planned": self.cfg.budget.epochs, "env_steps": self.env_steps,
             "wall_time_s": self.wall, "final_return_last10_mean": sum(last10) / len(last10) if last10 else None,
+            "final_eval": self.final_eval, "health": health_summary(self.history),
             "eval_returns": self.eval_returns, "history": self.history, "config": asdict(self.cfg),
         }
         (self.run_dir / "metrics.json").write_text(json.dumps(summary, indent=2))

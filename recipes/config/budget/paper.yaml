@@ -9,3 +9,5 @@ tl_init_size: 50000
 env_steps_per_epoch: 1000
 eval_every: 1
 eval_episodes: 1
+final_eval_every: 10      # every this many epochs (and at the end): the policy's mean over
+final_eval_episodes: 10    # this many deterministic episodes, beside the running last-10 mean

@@ -1,0 +1,139 @@
+"""Run-health diagnostics: reward distribution, label modes, encoder gradients, verdicts."""
+import math
+
+import pytest
+import torch
+
+from _batches import BUFFERS, diffil_batch
+from torchrl_diffil.modules import make_diffil_models
+from torchrl_diffil.modules.networks import LabelNet
+from torchrl_diffil.objectives import DIFFILLoss
+from torchrl_diffil.trainers.health import (
+    encoder_gradient_norms,
+    health_flags,
+    health_summary,
+    label_means_by_mode,
+    reward_distribution,
+)
+
+EPS = 1e-12
+
+
+def test_reward_distribution_shares_and_correlation():
+    cap = -math.log(EPS)
+    r = torch.tensor([0.0, 0.0, 1.0, cap])
+    stats = reward_distribution(r, 2 * r + 1, EPS)
+    assert stats["reward/frac_near_zero"] == 0.5 and stats["reward/frac_near_max"] == 0.25
+    assert stats["reward/corr_true"] == pytest.approx(1.0)
+    assert reward_distribution(r, -r, EPS)["reward/corr_true"] == pytest.approx(-1.0)
+    # a constant reward has no correlation (undefined), not 0
+    assert reward_distribution(torch.ones(5), torch.arange(5.0), EPS)["reward/corr_true"] is None
+    with pytest.raises(ValueError, match="true rewards"):
+        reward_distribution(r, torch.ones(3), EPS)
+
+
+def _healthy_row():
+    return {"model/wasserstein_seq": 1.0, "model/gradient_penalty": 0.1, "reward/std": 0.5,
+            "reward/frac_near_zero": 0.2, "reward/frac_near_max": 0.0, "labels/max_mode_gap": 0.05,
+            "reward/corr_true": 0.6}
+
+
+@pytest.mark.parametrize("change, flag", [
+    ({"model/gradient_penalty": 12.0}, "critic unconstrained"),
+    ({"reward/frac_near_zero": 0.95}, "reward saturated at 0"),
+    ({"reward/frac_near_max": 0.95}, "reward saturated at -ln eps"),
+    ({"reward/std": 0.0}, "reward constant"),
+    ({"labels/max_mode_gap": 0.6}, "label modes disagree"),
+    ({"reward/corr_true": None}, "reward uncorrelated"),
+    ({"reward/corr_true": -0.3}, "reward uncorrelated"),
+])
+def test_health_flags_name_each_problem(change, flag):
+    assert health_flags(_healthy_row(), []) == []
+    flags = health_flags({**_healthy_row(), **change}, [])
+    assert len(flags) == 1 and flags[0].startswith(flag)
+
+
+def test_critic_diverging_needs_size_and_growth():
+    history = [{"model/wasserstein_seq": 10.0} for _ in range(10)]
+    assert health_flags({**_healthy_row(), "model/wasserstein_seq": 40.0}, history) == []  # grew, but small
+    flags = health_flags({**_healthy_row(), "model/wasserstein_seq": 400.0}, history)
+    assert flags and flags[0].startswith("critic diverging")
+    steady = [{"model/wasserstein_seq": 300.0} for _ in range(10)]
+    assert health_flags({**_healthy_row(), "model/wasserstein_seq": 400.0}, steady) == []  # large, not growing
+    assert health_flags({**_healthy_row(), "model/wasserstein_seq": 400.0}, history[:5]) == []  # too few epochs
+
+
+def test_health_summary_looks_at_the_last_epochs():
+    bad = {"health/flags": ["reward saturated at 0 (99% of B^TL)"], "reward/corr_true": None}
+    good = {"health/flags": ["reward uncorrelated with the true reward (r=0.01)"], "reward/corr_true": 0.01}
+    s = health_summary([bad] * 5 + [good] * 20, last=20)
+    assert s["healthy_last"] and s["flags_all"] == {"reward saturated at 0": 5, "reward uncorrelated with the true reward": 20}
+    assert s["flags_last"] == {"reward uncorrelated with the true reward": 20}
+    assert s["corr_true_last_mean"] == pytest.approx(0.01)
+    assert not health_summary([good] * 20 + [bad], last=20)["healthy_last"]
+
+
+def test_set_batchnorm_statistics_makes_eval_mode_read_as_train_mode():
+    net = LabelNet(8)
+    x = torch.randn(512, 8) * 3 + 2
+    net.train()
+    with torch.no_grad():
+        train_out = net(x)
+        net.eval()
+        stale = net(x)  # running statistics still at their initial (0, 1)
+        net.set_batchnorm_statistics(x)
+        recalibrated = net(x)
+    assert not net.training
+    assert (stale - train_out).abs().max() > 0.1
+    torch.testing.assert_close(recalibrated, train_out, atol=1e-2, rtol=0)
+
+
+def _models_and_loss():
+    models = make_diffil_models(image_size=32)
+    return models, DIFFILLoss(models)
+
+
+def test_label_means_by_mode_leave_the_models_as_they_were():
+    models, loss = _models_and_loss()
+    td = diffil_batch(b=8)
+    loss.generator_loss(td)  # move the running statistics off their initial values
+    models.train()
+    before = {k: v.clone() for k, v in models.state_dict().items()}
+    out = label_means_by_mode(loss, td, BUFFERS)
+    for net in ("seq", "frame"):
+        for buffer in BUFFERS:
+            for mode in ("eval", "train"):
+                assert 0.0 <= out[f"labels/{net}_{buffer}_{mode}"] <= 1.0
+    gaps = [abs(out[k] - out[k.replace("_eval", "_train")]) for k in out if k.endswith("_eval")]
+    assert out["labels/max_mode_gap"] == pytest.approx(max(gaps))
+    assert models.training and all(m.training for m in models.modules())
+    for k, v in models.state_dict().items():
+        assert torch.equal(v, before[k]), k
+
+
+def test_label_means_by_mode_see_recalibrated_statistics():
+    models, loss = _models_and_loss()
+    td = diffil_batch(b=16)
+    with torch.no_grad():
+        feats = loss.encode(td)
+    models.label_seq.set_batchnorm_statistics(feats.seq)
+    models.label_frame.set_batchnorm_statistics(feats.frame)
+    assert label_means_by_mode(loss, td, BUFFERS)["labels/max_mode_gap"] < 0.02
+
+
+def test_encoder_gradient_norms_one_per_encoder_side_term():
+    models, loss = _models_and_loss()
+    td = diffil_batch(b=4)
+    before = {k: v.clone() for k, v in models.state_dict().items()}
+    out = encoder_gradient_norms(loss, td)
+    # the frame label trains F_f on stop-gradient features: it sends nothing into the encoder
+    assert set(out) == {f"grad_encoder/{t}" for t in ("generator", "reconstruction", "consistency", "label_seq")}
+    assert all(v > 0 and math.isfinite(v) for v in out.values())
+    assert all(p.grad is None for p in models.parameters())
+    for k, v in models.state_dict().items():
+        assert torch.equal(v, before[k]), k
+    # the norm is the one of the term's own gradient
+    terms = loss.generator_loss(td)
+    grads = torch.autograd.grad(terms["loss_reconstruction"], list(models.encoder.parameters()), allow_unused=True)
+    expected = math.sqrt(sum(float(g.pow(2).sum()) for g in grads if g is not None))
+    assert out["grad_encoder/reconstruction"] == pytest.approx(expected, rel=1e-4)

@@ -1,0 +1,220 @@
+"""Health of a DIFF-IL run: per-epoch diagnostics of the adversarial core and a verdict.
+
+A DIFF-IL run can look alive (losses finite, returns moving) while its reward is useless:
+every ``B^TL`` row rewarded ``0`` or ``-ln eps``, label nets that read differently in the
+BatchNorm mode the reward uses (running statistics) and the one the losses train in (batch
+statistics), or a critic that has lost its Lipschitz constraint. These functions measure
+each of those, :func:`health_flags` turns one epoch's measurements into named problems, and
+:func:`health_summary` says whether a run was healthy (``docs/stability.md`` explains each
+threshold and shows the runs it was calibrated on).
+
+None of these functions changes the models, their BatchNorm statistics or any RNG stream the
+training uses: diagnostics draw their own batches and copy BatchNorm buffers.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+
+import torch
+from torch import nn
+
+__all__ = [
+    "reward_distribution",
+    "label_means_by_mode",
+    "encoder_gradient_norms",
+    "health_flags",
+    "health_summary",
+    "FAILURES",
+    "REWARD_NEAR_ZERO",
+    "MODE_GAP_LIMIT",
+    "GP_LIMIT",
+    "SATURATED_SHARE",
+]
+
+#: a reward below this is "near 0" (label product F_s·F_f below ~1e-3)
+REWARD_NEAR_ZERO = 1e-3
+#: a reward above this share of ``-ln eps`` is "near -ln eps" (label product within ~eps**0.5 of 1)
+REWARD_NEAR_MAX_SHARE = 0.5
+#: share of B^TL rows near one end that makes the reward "saturated"
+SATURATED_SHARE = 0.9
+#: largest |mean label (eval mode) - mean label (train mode)| of any net and buffer that is healthy
+MODE_GAP_LIMIT = 0.25
+#: mean (||grad D|| - 1)^2 above this: the critic is far from 1-Lipschitz
+GP_LIMIT = 1.0
+#: a critic estimate above this that also grew CRITIC_GROWTH-fold in CRITIC_WINDOW epochs is diverging
+CRITIC_LARGE = 50.0
+CRITIC_GROWTH = 3.0
+CRITIC_WINDOW = 10
+#: a correlation with the true reward below this is flagged (a warning, not a failure)
+CORRELATION_MIN = 0.05
+
+#: flag prefixes that mean the run is unhealthy (the rest are warnings)
+FAILURES = ("critic diverging", "critic unconstrained", "reward saturated", "reward constant",
+            "label modes disagree")
+
+
+def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None, eps: float) -> dict:
+    """Mean, std, shares near ``0`` and near ``-ln eps``, and the Pearson correlation with the
+    true target reward (stored in ``B^TL`` for evaluation only; it never trains anything).
+
+    The correlation is ``None`` when either reward is constant (it is undefined there).
+    """
+    r = rewards.detach().flatten().double()
+    out = {
+        "reward/mean": float(r.mean()), "reward/std": float(r.std()) if r.numel() > 1 else 0.0,
+        "reward/max": float(r.max()), "reward/min": float(r.min()),
+        "reward/frac_near_zero": float((r < REWARD_NEAR_ZERO).double().mean()),
+        "reward/frac_near_max": float((r > REWARD_NEAR_MAX_SHARE * -math.log(eps)).double().mean()),
+        "reward/corr_true": None,
+    }
+    if true_rewards is not None:
+        t = true_rewards.detach().flatten().double()
+        if t.shape != r.shape:
+            raise ValueError(f"reward_distribution: {r.numel()} learned rewards for {t.numel()} true rewards")
+        rc, tc = r - r.mean(), t - t.mean()
+        denom = float(rc.norm() * tc.norm())
+        if denom > 0:
+            out["reward/corr_true"] = float((rc * tc).sum()) / denom
+    return out
+
+
+@contextmanager
+def _preserved_buffers(module: nn.Module) -> Iterator[None]:
+    """Restores every buffer (BatchNorm running statistics) and the train/eval modes afterwards."""
+    saved = {name: b.detach().clone() for name, b in module.named_buffers()}
+    modes = {name: m.training for name, m in module.named_modules()}
+    try:
+        yield
+    finally:
+        with torch.no_grad():
+            for name, b in module.named_buffers():
+                b.copy_(saved[name])
+        for name, m in module.named_modules():
+            m.train(modes[name])
+
+
+@torch.no_grad()
+def label_means_by_mode(loss, tensordict, buffers: Sequence[str]) -> dict:
+    """Mean ``F_s`` (and ``F_f``) per buffer in both BatchNorm modes, and their largest gap.
+
+    ``eval``: running statistics, the mode :class:`~torchrl_diffil.transforms.DIFFILReward`
+    computes rewards in. ``train``: statistics of the batch, the mode the losses train the
+    label nets in (all four buffers in one call, as :class:`DIFFILLoss` does). Also the mean
+    label product ``F_s·F_f`` of each buffer in each mode (the quantity inside the reward).
+
+    Args:
+        loss: a :class:`~torchrl_diffil.objectives.DIFFILLoss`.
+        tensordict: one model batch (a sub-tensordict per buffer, as the loss takes).
+        buffers: the buffer names in the batch's row order.
+    """
+    models = loss.models
+    out: dict[str, float] = {}
+    with _preserved_buffers(models):
+        models.eval()  # the encoder has no BatchNorm: its features do not depend on the mode
+        feats = loss.encode(tensordict)
+        nets = [("seq", models.label_seq, feats.seq)]
+        if loss.use_frame_label:
+            nets.append(("frame", models.label_frame, feats.frame))
+        gap = 0.0
+        for mode in ("eval", "train"):
+            product = None
+            for name, net, z in nets:
+                net.train(mode == "train")
+                p = torch.sigmoid(net(z.float())).flatten()
+                product = p if product is None else product * p
+                for buffer, pb in zip(buffers, p.split(feats.sizes)):
+                    out[f"labels/{name}_{buffer}_{mode}"] = float(pb.mean())
+            for buffer, pb in zip(buffers, product.split(feats.sizes)):
+                out[f"labels/product_{buffer}_{mode}"] = float(pb.mean())
+        for key, v in list(out.items()):
+            if key.endswith("_eval"):
+                gap = max(gap, abs(v - out[key[: -len("_eval")] + "_train"]))
+        out["labels/max_mode_gap"] = gap
+    return out
+
+
+def encoder_gradient_norms(loss, tensordict) -> dict:
+    """L2 norm of the gradient each encoder-side loss term sends into the encoder's weights.
+
+    One batch, each ``loss_*`` term of :meth:`DIFFILLoss.generator_loss` differentiated on its
+    own (the frame label term is absent: it trains ``F_f`` on stop-gradient features). Shows
+    which terms actually shape the features. Models, BatchNorm statistics and gradients are
+    left as they were.
+    """
+    models = loss.models
+    params = [p for p in models.encoder.parameters() if p.requires_grad]
+    out = {}
+    with _preserved_buffers(models):
+        models.train()
+        terms = loss.generator_loss(tensordict)
+        names = [k for k, v in terms.items() if k.startswith("loss_") and v.requires_grad]
+        for i, key in enumerate(names):
+            grads = torch.autograd.grad(terms[key], params, retain_graph=i < len(names) - 1, allow_unused=True)
+            if all(g is None for g in grads):  # a term that does not reach the encoder at all
+                continue
+            sq = sum(float(g.float().pow(2).sum()) for g in grads if g is not None)
+            out[f"grad_encoder/{key[len('loss_'):]}"] = math.sqrt(sq)
+    return out
+
+
+def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
+    """Named problems of one epoch's diagnostics (``row``) given the epochs before it.
+
+    Failures (see :data:`FAILURES`): a critic estimate that is large and grew fast ("critic
+    diverging"), a gradient penalty far above its target ("critic unconstrained"), most
+    ``B^TL`` rewards at one end of their range ("reward saturated ..."), a constant reward,
+    label nets that read differently in the reward's and the losses' BatchNorm mode ("label
+    modes disagree"). Warning: a reward uncorrelated with the true reward.
+    """
+    flags = []
+    for name in ("frame", "seq"):
+        w = row.get(f"model/wasserstein_{name}")
+        if w is None:
+            continue
+        past = [h.get(f"model/wasserstein_{name}") for h in history[-CRITIC_WINDOW:]]
+        past = [abs(p) for p in past if p is not None]
+        if len(past) >= CRITIC_WINDOW and abs(w) > CRITIC_LARGE and abs(w) > CRITIC_GROWTH * max(past[0], 1e-8):
+            flags.append(f"critic diverging ({name} W {past[0]:.3g} -> {w:.3g} in {CRITIC_WINDOW} epochs)")
+    gp = row.get("model/gradient_penalty")
+    if gp is not None and gp > GP_LIMIT:
+        flags.append(f"critic unconstrained (GP {gp:.3g})")
+    if row.get("reward/frac_near_zero", 0.0) > SATURATED_SHARE:
+        flags.append(f"reward saturated at 0 ({row['reward/frac_near_zero']:.0%} of B^TL)")
+    if row.get("reward/frac_near_max", 0.0) > SATURATED_SHARE:
+        flags.append(f"reward saturated at -ln eps ({row['reward/frac_near_max']:.0%} of B^TL)")
+    if row.get("reward/std") is not None and row["reward/std"] < 1e-6:
+        flags.append("reward constant")
+    gap = row.get("labels/max_mode_gap")
+    if gap is not None and gap > MODE_GAP_LIMIT:
+        flags.append(f"label modes disagree (gap {gap:.2f})")
+    corr = row.get("reward/corr_true")
+    if "reward/corr_true" in row and (corr is None or corr < CORRELATION_MIN):
+        flags.append("reward uncorrelated with the true reward" + (f" (r={corr:.2f})" if corr is not None else ""))
+    return flags
+
+
+def is_failure(flag: str) -> bool:
+    return flag.startswith(FAILURES)
+
+
+def health_summary(history: Sequence[dict], last: int = 20) -> dict:
+    """How often each problem occurred over the run and over its ``last`` epochs, and whether
+    those last epochs were free of failures (``healthy_last``)."""
+    def count(rows):
+        out: dict[str, int] = {}
+        for r in rows:
+            for f in r.get("health/flags", []):
+                key = f.split(" (")[0]
+                out[key] = out.get(key, 0) + 1
+        return out
+
+    tail = list(history[-last:])
+    corr = [r["reward/corr_true"] for r in tail if r.get("reward/corr_true") is not None]
+    return {
+        "epochs": len(history), "last": len(tail), "flags_all": count(history), "flags_last": count(tail),
+        "healthy_last": not any(is_failure(f) for r in tail for f in r.get("health/flags", [])),
+        "corr_true_last_mean": sum(corr) / len(corr) if corr else None,
+        "verdict_last_epoch": history[-1].get("health/verdict") if history else None,
+    }
