@@ -1,13 +1,15 @@
 """Learning evidence: run (or resume) a long DIFF-IL run and commit a small summary of it.
 
     # start / continue (resumable: run the same command again after a kill)
-    python benchmarks/learning.py run --scenario cs-to-pend -- budget=paper budget.tl_init_size=10000
+    .venv/bin/python benchmarks/learning.py run --scenario cs-to-pend -- budget=paper budget.tl_init_size=10000
     # summarise what the run has done so far (any time, also while it runs)
-    python benchmarks/learning.py summarize --scenario cs-to-pend
+    .venv/bin/python benchmarks/learning.py summarize --scenario cs-to-pend
     # the README table from committed results
-    python benchmarks/learning.py table -- cs-to-pend_gp_in_disc pend-to-cs pend-to-pend
+    .venv/bin/python benchmarks/learning.py table -- cs-to-pend pend-to-cs pend-to-pend
+    # the stability study's table (docs/stability.md)
+    .venv/bin/python benchmarks/learning.py study -- cs-to-pend_combo_s1 pend-to-cs_combo_recal
 
-Writes ``benchmarks/results/learning_<scenario>.json`` (returns per epoch, env steps, wall
+Writes ``benchmarks/results/learning_<scenario>[_<tag>][_s<seed>].json`` (returns per epoch, env steps, wall
 time, config, seed, random-policy and expert returns of the target for reference, how far
 the run got) and ``benchmarks/results/learning_<scenario>.png``.
 """
@@ -24,12 +26,24 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 
 
+#: what a result JSON keeps of each epoch (the run's metrics.json keeps everything)
+PER_EPOCH_KEYS = (
+    "epoch", "env_steps", "eval/return", "eval/last10_mean", "eval/final_mean", "time/epoch_s", "time/wall_s",
+    "model/wasserstein_frame", "model/wasserstein_seq", "model/gradient_penalty",
+    "model/acc_seq_source_expert", "model/acc_seq_target_learner", "model/frame_label_target_learner",
+    "reward/mean", "reward/std", "reward/frac_near_zero", "reward/frac_near_max", "reward/corr_true",
+    "labels/max_mode_gap", "labels/product_target_learner_eval", "labels/product_target_learner_train",
+    "labels/product_source_expert_eval", "grad_encoder/generator", "grad_encoder/reconstruction",
+    "grad_encoder/consistency", "grad_encoder/label_seq", "health/verdict",
+)
+
+
 def run_dir(scenario: str, method: str, seed: int, tag: str = "") -> Path:
     return ROOT / "runs" / "learning" / scenario / (method + (f"_{tag}" if tag else "")) / f"seed{seed}"
 
 
 def _name(a) -> str:
-    return a.scenario + (f"_{a.tag}" if a.tag else "")
+    return a.scenario + (f"_{a.tag}" if a.tag else "") + (f"_s{a.seed}" if a.seed else "")
 
 
 def cmd_run(a, extra):
@@ -43,10 +57,14 @@ def cmd_run(a, extra):
 
 def cmd_summarize(a, extra):
     sys.path.insert(0, str(ROOT))
-    import torchrl_diffil  # noqa: F401
+    from torchrl_diffil.runtime import use_recipe_defaults
+
+    use_recipe_defaults()  # before the env modules import mujoco
     from torchrl_diffil.analysis.curves import plot_learning_curve
+    from torchrl_diffil.analysis.paper import PAPER_RESULTS
     from torchrl_diffil.data.experts import expert_info
-    from torchrl_diffil.envs import ALL_SCENARIOS, PAPER_RESULTS
+    from torchrl_diffil.envs import ALL_SCENARIOS
+    from torchrl_diffil.trainers.health import health_summary
 
     out = run_dir(a.scenario, a.method, a.seed, a.tag)
     m = json.loads((out / "metrics.json").read_text())
@@ -64,10 +82,9 @@ def cmd_summarize(a, extra):
         "complete": m["epochs_done"] >= m["epochs_planned"], "env_steps": m["env_steps"],
         "wall_time_s": m["wall_time_s"], "final_return_last10_mean": m["final_return_last10_mean"],
         "best_epoch_return": max((r["eval/return"] for r in m["history"] if "eval/return" in r), default=None),
-        "per_epoch": [{k: r.get(k) for k in ("epoch", "env_steps", "eval/return", "reward/mean", "time/epoch_s",
-                                              "time/wall_s", "model/wasserstein_frame", "model/wasserstein_seq",
-                                              "model/acc_seq_source_expert", "model/acc_seq_target_learner",
-                                              "model/frame_label_target_learner")} for r in m["history"]],
+        # the summary is recomputed from the epochs' flags with the current definitions
+        "final_eval": m.get("final_eval"), "health": health_summary(m["history"]),
+        "per_epoch": [{k: r[k] for k in PER_EPOCH_KEYS if k in r} for r in m["history"]],
         "eval_returns": m["eval_returns"], "references": refs,
         "paper": {k: paper[k] for k in ("diffil", "d3il") if k in paper},
         "config": m["config"], "machine": {"platform": platform.platform(), "processor": platform.machine()},
@@ -77,8 +94,9 @@ def cmd_summarize(a, extra):
     if "diffil" in paper:
         refs["paper DIFF-IL"] = paper["diffil"][0]
     plot_learning_curve(m, RESULTS / f"learning_{_name(a)}.png", refs)
-    print(json.dumps({k: summary[k] for k in ("scenario", "epochs_done", "env_steps", "wall_time_s",
-                                              "final_return_last10_mean", "best_epoch_return")}, indent=1))
+    print(json.dumps({**{k: summary[k] for k in ("scenario", "tag", "seed", "epochs_done", "env_steps", "wall_time_s",
+                                                 "final_return_last10_mean", "best_epoch_return")},
+                      "final_eval": summary["final_eval"], "health": summary["health"]}, indent=1))
     return 0
 
 
@@ -97,9 +115,42 @@ def cmd_table(a, extra):
     return 0
 
 
+def cmd_study(a, extra):
+    """The stability study's table (docs/stability.md) from committed result JSONs (``extra``: names)."""
+    sys.path.insert(0, str(ROOT))
+    from torchrl_diffil.trainers.health import is_failure
+
+    print("| run | seed | epochs | last-10 mean | 10-episode mean (epoch) | max W_seq | max GP | mean label-mode gap "
+          "| reward near 0 (mean share) | corr. with true reward (last 10 ep.) | epochs flagged: failures |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for name in extra:
+        r = json.loads((RESULTS / f"learning_{name}.json").read_text())
+        rows = r["per_epoch"]
+
+        def col(key, rows=rows):
+            return [x[key] for x in rows if x.get(key) is not None]
+
+        def fmt(v, f="{:.2f}"):
+            return "–" if v is None else f.format(v)
+
+        fe = r.get("final_eval")
+        final = f"{fe['mean']:.1f} ({fe['epoch']})" if fe else "–"
+        corr = col("reward/corr_true", rows[-10:])
+        gaps, zeros = col("labels/max_mode_gap"), col("reward/frac_near_zero")
+        failures = sum(1 for x in rows if x.get("health/verdict") and any(
+            is_failure(f.strip()) for f in x["health/verdict"].split(";")))
+        print(f"| {name} | {r['seed']} | {r['epochs_done']} | {r['final_return_last10_mean']:.1f} "
+              f"| {final} "
+              f"| {fmt(max(col('model/wasserstein_seq'), default=None), '{:.3g}')} "
+              f"| {fmt(max(col('model/gradient_penalty'), default=None), '{:.3g}')} "
+              f"| {fmt(sum(gaps) / len(gaps) if gaps else None)} | {fmt(sum(zeros) / len(zeros) if zeros else None)} "
+              f"| {fmt(sum(corr) / len(corr) if corr else None)} | {failures} of {len(rows)} |")
+    return 0
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("command", choices=["run", "summarize", "table"])
+    p.add_argument("command", choices=["run", "summarize", "table", "study"])
     p.add_argument("--scenario", default="cs-to-pend")
     p.add_argument("--method", default="diffil")
     p.add_argument("--seed", type=int, default=0)
@@ -110,7 +161,7 @@ def main():
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1:]
     a = p.parse_args(argv)
-    sys.exit({"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table}[a.command](a, extra))
+    sys.exit({"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table, "study": cmd_study}[a.command](a, extra))
 
 
 if __name__ == "__main__":

@@ -21,14 +21,17 @@ import platform
 import time
 from pathlib import Path
 
-import torchrl_diffil  # noqa: F401  (sets MUJOCO_GL=egl before mujoco is imported)
-import mujoco
-import numpy as np
-import torch
+from torchrl_diffil.runtime import use_recipe_defaults
 
-from torchrl_diffil.envs import ENV_SPECS, make_backend, make_env
-from torchrl_diffil.envs.backends import DMCBackend
-from torchrl_diffil.modules.sac import make_random_policy
+use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from torchrl_diffil.envs import ENV_SPECS, make_backend, make_env  # noqa: E402
+from torchrl_diffil.envs.backends import DMCBackend  # noqa: E402
+from torchrl_diffil.modules.sac import make_random_policy  # noqa: E402
 
 
 def _raw_stepper(env_id: str, flags_off: bool):
@@ -38,7 +41,7 @@ def _raw_stepper(env_id: str, flags_off: bool):
     rng = np.random.default_rng(0)
     backend.reset(0)
     if not flags_off and isinstance(backend, DMCBackend):
-        physics = backend._physics
+        physics = backend.physics
         render = lambda: physics.render(size, size, camera_id=0)  # noqa: E731
     else:
         renderer = mujoco.Renderer(backend.model, size, size)
@@ -94,7 +97,8 @@ def _raw_loop(env_id: str, steps: int, flags_off: bool) -> float:
 
 def interleaved_rates(env_id: str, steps: int, block: int = 100) -> tuple[float, float]:
     """(TorchRL, raw) steps/s measured in alternating blocks of ``block`` steps (software
-    rendering on this shared 2-core VM drifts by +-15% over seconds)."""
+    rendering on a shared VM drifts over seconds; alternating exposes both to the same drift,
+    docs/measurements.md)."""
     from _timing import interleaved_rates as _interleaved
 
     trl, raw = _torchrl_stepper(env_id), _raw_stepper(env_id, flags_off=True)

@@ -33,7 +33,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-import torchrl_diffil  # noqa: E402,F401
+from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
+
+use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
 import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
@@ -47,9 +49,10 @@ def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int
     out = tempfile.mkdtemp(prefix="tp_")
     cfg = DIFFILRunConfig(
         scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", lambda_disc=50, lambda_gen=0.5),
-        budget=BudgetConfig(name="bench", epochs=epochs, dataset_size=dataset_size, tl_buffer_size=50_000,
-                            tl_init_size=0, eval_every=10_000, eval_episodes=1),
-        out_dir=out, data_dir=data_dir, progress=False, bf16=bf16, threads_model=threads,
+        # epochs / eval_every far beyond what is run: no evaluation inside the timed epochs
+        budget=BudgetConfig(name="bench", epochs=10_000, dataset_size=dataset_size, tl_buffer_size=50_000,
+                            tl_init_size=0, eval_every=10_000, eval_episodes=1, final_eval_every=10_000),
+        out_dir=out, data_dir=data_dir, progress=False, bf16=bf16, threads_model=threads, health_grad_every=0,
     )
     tr = DIFFILTrainer(cfg, out)
     # a full 50K B^TL, as at the paper's settings (the relabel cost grows with it): random
@@ -58,25 +61,11 @@ def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int
     tr.buffers["target_learner"].extend(full.data[:50_000].to_tensordict())
     rows = []
     for _ in range(epochs):
-        t0 = time.perf_counter()
-        torch.set_num_threads(threads)
-        tm = time.perf_counter()
-        tr.model_phase()
-        tm = time.perf_counter() - tm
-        tl = time.perf_counter()
-        rewards = tr.relabel_target_learner()
-        tl = time.perf_counter() - tl
-        torch.set_num_threads(cfg.threads_rl)
-        tr_ = time.perf_counter()
-        tr.rl_phase(rewards)
-        tr_ = time.perf_counter() - tr_
-        tc = time.perf_counter()
-        tr._collect()
-        tc = time.perf_counter() - tc
-        rows.append({"epoch_s": time.perf_counter() - t0, "model_s": tm, "relabel_s": tl, "sac_s": tr_, "collect_s": tc,
+        r = tr.train_epoch()  # the trainer's own epoch, with its per-phase timings
+        rows.append({"epoch_s": r["time/epoch_s"], "model_s": r["time/model_s"], "relabel_s": r["time/relabel_s"],
+                     "health_s": r["time/health_s"], "sac_s": r["time/rl_s"], "collect_s": r["time/collect_s"],
                      "tl_size": len(tr.buffers["target_learner"])})
-    if tr._collector is not None:
-        tr._collector.shutdown()
+    tr.close()
     best = min(rows, key=lambda r: r["epoch_s"])
     times = sorted(r["epoch_s"] for r in rows)
     return {"bf16": bf16, "threads_model": threads, "epochs": rows, "best": best, "median_epoch_s": times[len(times) // 2]}
@@ -186,12 +175,11 @@ def _torchrl_sac(obs_dim: int, act_dim: int, batch: int, vmap: bool):
     """The library's torchrl SAC update (``make_sac_loss``); returns ``run(n)``."""
     from torchrl.data import Bounded
 
-    from torchrl_diffil.modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
+    from torchrl_diffil.modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
     from torchrl_diffil.trainers.common import adam
 
     spec = Bounded(-torch.ones(act_dim), torch.ones(act_dim), (act_dim,))
     actor = make_sac_actor(obs_dim, spec)
-    init_lazy(actor, obs_dim, spec)
     loss, upd = make_sac_loss(actor, make_sac_critic(obs_dim, act_dim), vmap=vmap)
     opt = adam(loss.parameters(), 3e-4)
     td = TensorDict({"observation": torch.randn(batch, obs_dim), "action": torch.rand(batch, act_dim) * 2 - 1,

@@ -14,7 +14,9 @@ Writes into ``--out`` (default ``<run_dir>/analysis``):
   along a TL and a TR episode, with the true target reward for reference;
 * ``analysis.json`` — the numbers behind them.
 
-See :mod:`torchrl_diffil.analysis.figures` for the conventions (which TL episode, indices).
+See :mod:`torchrl_diffil.analysis.episodes` (which TL episode) and
+:mod:`torchrl_diffil.analysis.features` (features, labels, rewards, indices) for the conventions.
+The t-SNE needs scikit-learn: ``pip install "torchrl_diffil[analysis]"``.
 """
 from __future__ import annotations
 
@@ -26,10 +28,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone without install
 
+from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
+
+use_recipe_defaults()  # headless rendering (datasets rebuilt elsewhere, actor rollouts), before mujoco is imported
+
 FIGURES = ("tsne", "mapping", "reward")
 
 
 def main(argv=None) -> dict:
+    from torchrl_diffil.analysis.episodes import TL_EPISODE_MODES
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     p.add_argument("run_dir", help="a run directory written by recipes/diffil.py")
@@ -41,7 +49,7 @@ def main(argv=None) -> dict:
     p.add_argument("--perplexity", type=float, default=30.0)
     p.add_argument("--tsne-iters", type=int, default=1000)
     p.add_argument("--frames", type=int, default=8, help="frames of the image mapping (default 8)")
-    p.add_argument("--tl-episode", default="auto", choices=("auto", "buffer", "rollout"),
+    p.add_argument("--tl-episode", default="auto", choices=TL_EPISODE_MODES,
                    help="auto: newest complete learner episode in B^TL, else a rollout of the actor")
     p.add_argument("--rollout-steps", type=int, default=None, help="rollout length (default: episode length)")
     p.add_argument("--seed", type=int, default=0, help="seed of the t-SNE rows and initialisation")
@@ -50,17 +58,29 @@ def main(argv=None) -> dict:
     import torch
 
     torch.set_num_threads(a.threads)
-    import torchrl_diffil  # noqa: F401  (MUJOCO_GL)
     from torchrl_diffil.analysis import figures as F
+    from torchrl_diffil.analysis.common import json_safe
+    from torchrl_diffil.analysis.episodes import learner_episode
+    from torchrl_diffil.analysis.runs import load_run
+    from torchrl_diffil.analysis.tsne import require_sklearn
+    from torchrl_diffil.trainers.config import ConfigError
 
+    if "tsne" in a.figures:
+        try:
+            require_sklearn()
+        except ImportError as err:  # say so before minutes of loading
+            p.error(str(err))
     out = Path(a.out) if a.out else Path(a.run_dir) / "analysis"
     t0 = time.time()
-    run = F.load_run(a.run_dir, checkpoint=a.checkpoint, data_dir=a.data_dir, progress=True)
+    try:
+        run = load_run(a.run_dir, checkpoint=a.checkpoint, data_dir=a.data_dir, progress=True)
+    except (FileNotFoundError, ConfigError) as err:  # not a run directory, no checkpoint yet, a bad config
+        p.exit(2, f"error: {err}\n")
     print(f"loaded {run.title} in {time.time() - t0:.1f} s")
     result = {"run": run.title, "run_dir": str(run.run_dir), "epoch": run.epoch, "env_steps": run.env_steps}
     episode = None
     if {"mapping", "reward"} & set(a.figures):
-        episode = F.learner_episode(run, a.tl_episode, a.rollout_steps)
+        episode = learner_episode(run, a.tl_episode, a.rollout_steps)
         print(f"TL episode: {episode.description}, {len(episode)} transitions")
     jobs = {
         "tsne": lambda: F.plot_tsne(run, out / "tsne.png", n_per_buffer=a.n_per_buffer,
@@ -74,7 +94,7 @@ def main(argv=None) -> dict:
         result[fig] = jobs[fig]()
         print(f"{out / names[fig]} ({time.time() - t:.1f} s)")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "analysis.json").write_text(json.dumps(F.json_safe(result), indent=2))
+    (out / "analysis.json").write_text(json.dumps(json_safe(result), indent=2))
     print(f"numbers: {out / 'analysis.json'}")
     return result
 

@@ -15,12 +15,15 @@ import json
 import shutil
 from pathlib import Path
 
-import torchrl_diffil  # noqa: F401
-import torch
+from torchrl_diffil.runtime import use_recipe_defaults
 
-from torchrl_diffil.data.experts import EXPERTS_DIR, PendulumSwingUp
-from torchrl_diffil.envs import ENV_SPECS, check_env_id, make_env
-from torchrl_diffil.trainers.common import evaluate_policy
+use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
+
+import torch  # noqa: E402
+
+from torchrl_diffil.data.experts import EXPERTS_DIR, PendulumSwingUp, load_expert_actor  # noqa: E402
+from torchrl_diffil.envs import ENV_SPECS, check_env_id, make_env  # noqa: E402
+from torchrl_diffil.trainers.common import evaluate_policy  # noqa: E402
 
 
 def main(argv=None):
@@ -34,7 +37,7 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=12345)
     a = p.parse_args(argv)
     if a.table:
-        from torchrl_diffil.data.experts import expert_table
+        from torchrl_diffil.analysis.paper import expert_table
 
         print(expert_table())
         return
@@ -55,8 +58,6 @@ def main(argv=None):
                   "why": "torchrl SAC on DMC pendulum swingup returned 0 at every check up to 80K env steps "
                          "on this CPU (sparse reward); the scripted controller clearly solves the task."}
     else:
-        from torchrl_diffil.trainers.expert import load_expert_actor
-
         run = Path(a.run_dir)
         policy = load_expert_actor(env_id, run / "actor.pt")
         training = json.loads((run / "training.json").read_text())

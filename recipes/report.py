@@ -6,8 +6,11 @@ numbers beside ours) and one learning-curve PNG per scenario.
     python recipes/report.py runs --scenarios cs-to-pend pend-to-cs --methods diffil --no-baselines
 
 Writes ``<out>/report.md``, ``table.md``, ``summary.json`` and ``curves/<scenario>.png`` and
-prints the table. Runs are grouped by the scenario, method and seed recorded in each
-``metrics.json`` (see :mod:`torchrl_diffil.analysis.report` for what a cell is).
+prints the table and which run directories went into each cell. Runs are grouped by the
+scenario, method and budget (budget name and epochs planned) recorded in each
+``metrics.json``: runs of different budgets are never averaged together. A run found twice
+(same scenario, method, budget and seed) is counted once, with a warning saying which copy
+is kept and why (see :mod:`torchrl_diffil.analysis.report` for what a cell is).
 """
 from __future__ import annotations
 
@@ -35,14 +38,21 @@ def main(argv=None) -> dict:
     torch.set_num_threads(1)
     from torchrl_diffil.analysis.report import write_report
 
+    summary = not_found = None
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        summary = write_report(a.runs, a.out, last=a.last, baselines=not a.no_baselines,
-                               scenarios=a.scenarios, methods=a.methods)
+        try:
+            summary = write_report(a.runs, a.out, last=a.last, baselines=not a.no_baselines,
+                                   scenarios=a.scenarios, methods=a.methods)
+        except FileNotFoundError as err:  # no run under the given paths: a user's mistake
+            not_found = err
     for w in caught:
         if issubclass(w.category, UserWarning):
             print(f"warning: {w.message}", file=sys.stderr)
+    if not_found is not None:
+        p.exit(2, f"error: {not_found}\n")
     print((Path(a.out) / "table.md").read_text())
+    print("runs in each cell:\n" + summary["cells_text"] + "\n")
     print(f"{len(summary['runs'])} runs; report: {Path(a.out) / 'report.md'}; curves: "
           f"{', '.join(summary['curves'].values())}")
     return summary

@@ -1,32 +1,37 @@
 """Train a SAC source expert on the true state of a registered env.
 
-    python recipes/train_expert.py env=cs total_steps=60000
+    .venv/bin/python recipes/train_expert.py env=cs total_steps=60000
 """
 from __future__ import annotations
 
-import hydra
-from omegaconf import DictConfig, OmegaConf
+from torchrl_diffil.runtime import use_recipe_defaults
+
+use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
+
+import hydra  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 
 @hydra.main(config_path="config", config_name="expert", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    import torchrl_diffil  # noqa: F401
     from torchrl.record.loggers.csv import CSVLogger
 
     from torchrl_diffil.trainers.expert import ExpertConfig, train_sac_expert
+    from torchrl_diffil.trainers.run import exit_on_user_error
 
     import torch
 
     c = OmegaConf.to_container(cfg, resolve=True)
-    # SAC's 256x256 MLPs gain nothing from intra-op threads, and with two cores threads make
-    # the update ~10x slower as soon as anything else runs (measured here).
+    # SAC's 256x256 MLPs gain nothing from intra-op threads, and on a small machine threads
+    # slow the update down badly as soon as anything else runs (docs/measurements.md).
     torch.set_num_threads(c.pop("threads"))
     resume = c.pop("resume")
     env = c.pop("env")
     c.setdefault("out_dir", f"runs/expert/{env}")
     if c["out_dir"] is None:
         c["out_dir"] = f"runs/expert/{env}"
-    ecfg = ExpertConfig(env_id=env, **c)
+    with exit_on_user_error():  # a bad value: one line on stderr, exit code 2
+        ecfg = ExpertConfig(env_id=env, **c)
     logger = CSVLogger(exp_name=f"expert_{env}", log_dir=ecfg.out_dir)
     summary = train_sac_expert(ecfg, logger=logger, resume=resume)
     print(f"expert {env}: {summary['history'][-1]} after {summary['steps']} steps, "
@@ -34,4 +39,6 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from torchrl_diffil.trainers.run import run_hydra_main
+
+    run_hydra_main(main, task_function=main)  # hydra's own config errors: one line, exit code 2 too

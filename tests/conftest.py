@@ -1,7 +1,10 @@
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("WANDB_MODE", "offline")
+
+from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
+
+use_recipe_defaults()  # as the recipes run: MUJOCO_GL=egl, LP_NUM_THREADS=0, from_any fast path
 
 import pytest  # noqa: E402
 import torch  # noqa: E402

@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_diffil.analysis import report as R
-from torchrl_diffil.analysis.tsne import conditional_probabilities, squared_distances, tsne
+from torchrl_diffil.analysis.tsne import tsne
 from torchrl_diffil.data import FrameBuffer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,28 +47,59 @@ def _compose(overrides):
 
 
 # ------------------------------------------------------------------------------------ t-SNE
-def test_tsne_perplexity_calibration():
-    x = torch.randn(60, 5, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    p, beta = conditional_probabilities(squared_distances(x), perplexity=10.0)
-    entropy = -(p * torch.log(p.clamp_min(1e-300))).sum(1)
-    assert torch.allclose(entropy, torch.full_like(entropy, math.log(10.0)), atol=1e-4)
-    assert torch.allclose(p.sum(1), torch.ones(60, dtype=torch.float64))
-    assert p.diagonal().abs().max() == 0 and (beta > 0).all()
-
-
 def test_tsne_separates_clusters_and_is_seeded():
     g = torch.Generator().manual_seed(0)
     x = torch.cat([torch.randn(60, 10, generator=g), torch.randn(60, 10, generator=g) + 6.0])
     labels = torch.tensor([0] * 60 + [1] * 60)
-    res = tsne(x, perplexity=15, n_iter=500, exaggeration_iter=150)
-    d = squared_distances(res.embedding)
+    res = tsne(x, perplexity=15, n_iter=500)
+    d = torch.cdist(res.embedding, res.embedding)
     d.fill_diagonal_(float("inf"))
     assert (labels[d.argmin(1)] == labels).all()  # every point's 2-D neighbour is in its cluster
-    assert res.embedding.shape == (120, 2) and math.isfinite(res.kl_divergence)
-    assert torch.equal(tsne(x, perplexity=15, n_iter=500, exaggeration_iter=150).embedding, res.embedding)
-    a = tsne(x, n_iter=50, init="random", seed=1).embedding
-    assert torch.equal(a, tsne(x, n_iter=50, init="random", seed=1).embedding)
-    assert not torch.equal(a, tsne(x, n_iter=50, init="random", seed=2).embedding)
+    assert res.embedding.shape == (120, 2) and res.embedding.dtype == torch.float32
+    assert math.isfinite(res.kl_divergence) and res.perplexity == 15
+    a = tsne(x, n_iter=250, init="random", seed=1).embedding
+    assert torch.allclose(a, tsne(x, n_iter=250, init="random", seed=1).embedding)
+    assert not torch.allclose(a, tsne(x, n_iter=250, init="random", seed=2).embedding)
+
+
+def test_tsne_lowers_a_perplexity_too_large_for_the_points():
+    x = torch.randn(10, 4, generator=torch.Generator().manual_seed(0))
+    res = tsne(x, perplexity=30, n_iter=250)
+    assert res.perplexity == 3.0  # (N - 1) / 3
+    assert math.isnan(res.kl_divergence)  # 250 steps are all early exaggeration: no divergence reported
+    with pytest.raises(ValueError, match="N >= 3"):
+        tsne(x[:2])
+    with pytest.raises(ValueError, match="at least 250"):
+        tsne(x, n_iter=100)
+
+
+def test_tsne_without_scikit_learn_names_the_extra(monkeypatch):
+    import builtins
+
+    from torchrl_diffil.analysis import tsne as T
+
+    real_import = builtins.__import__
+
+    def no_sklearn(name, *args, **kwargs):
+        if name.startswith("sklearn"):
+            raise ImportError("No module named 'sklearn'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_sklearn)
+    with pytest.raises(ImportError, match=r'pip install "torchrl_diffil\[analysis\]"'):
+        T.tsne(torch.randn(10, 3))
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert 'analysis = ["scikit-learn' in pyproject and '"scikit-learn>=1.5"]' in pyproject.split("test =")[1]
+
+
+def test_cross_domain_nn_rate_by_hand():
+    from torchrl_diffil.analysis.features import cross_domain_nn_rate
+
+    # 1-D points: TR at 0.1 is nearest to SE at 0; TL at 5 is nearest to TR at 4.9; SR at 10
+    feats = torch.tensor([[0.0], [10.0], [0.1], [4.9], [5.0]])
+    groups = np.array(["source_expert", "source_random", "target_random", "target_random", "target_learner"])
+    assert cross_domain_nn_rate(feats, groups) == pytest.approx(1 / 3)
+    assert math.isnan(cross_domain_nn_rate(feats[:2], groups[:2]))  # no target point
 
 
 # ------------------------------------------------------------------------------------ report
@@ -97,8 +128,8 @@ def test_report_table_matches_hand_computation(tmp_path):
     wc = {k: rng.uniform(0, 900, 14).round(3) for k in range(2)}
     for k, r in wc.items():
         _write_metrics(runs / "walker-to-cheetah" / "diffil" / f"seed{k}", "walker-to-cheetah", "diffil", k, r)
-    # a copy of seed 0 with fewer epochs elsewhere (counted once), and a file that is no run
-    _write_metrics(tmp_path / "copy" / "seed0", "cs-to-pend", "diffil", 0, cs[0][:4])
+    # a copy of seed 0 with fewer epochs elsewhere (same budget: counted once), and a file that is no run
+    _write_metrics(tmp_path / "copy" / "seed0", "cs-to-pend", "diffil", 0, cs[0][:4], epochs_planned=6)
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "metrics.json").write_text(json.dumps({"steps": 3}))
 
@@ -107,6 +138,10 @@ def test_report_table_matches_hand_computation(tmp_path):
         summary = R.write_report([runs, tmp_path / "copy", tmp_path / "other"], out)
     messages = " ".join(str(w.message) for w in caught)
     assert "found twice" in messages and "not a recipes/diffil.py metrics.json" in messages
+    # the duplicate warning names both copies, the one kept and why
+    kept = str(runs / "cs-to-pend" / "diffil" / "seed0")
+    assert f"counting {kept} only, because it has more epochs done (6 vs 2)" in messages
+    assert str(tmp_path / "copy" / "seed0") in messages
 
     def hand(returns_by_seed, scale=1.0):
         vals = [statistics.fmean(r[-10:]) * scale for r in returns_by_seed.values()]
@@ -124,6 +159,9 @@ def test_report_table_matches_hand_computation(tmp_path):
     header = table.splitlines()[0]
     assert header.index("DIFF-IL (ours)") < header.index("DIFF-IL (paper)") < header.index("W/O F_label,f (ours)")
     cells = {(c["scenario"], c["method"]): c for c in summary["cells"]}
+    assert cells["cs-to-pend", "diffil"]["budget"] == "quick, 6 epochs"
+    assert sorted(cells["cs-to-pend", "diffil"]["run_dirs"]) == [str(runs / "cs-to-pend" / "diffil" / f"seed{k}")
+                                                                 for k in range(3)]
     assert cells["cs-to-pend", "diffil"]["mean"] == pytest.approx(m_cs, rel=1e-12)
     assert cells["cs-to-pend", "diffil"]["std"] == pytest.approx(s_cs, rel=1e-12)
     assert sorted(cells["cs-to-pend", "diffil"]["seeds"]) == [0, 1, 2]
@@ -165,7 +203,7 @@ def _rows(steps, done):
 
 
 def test_buffer_episodes_in_a_wrapped_fifo():
-    from torchrl_diffil.analysis.figures import buffer_episodes, select_episode
+    from torchrl_diffil.analysis.episodes import buffer_episodes, select_episode
 
     buf = FrameBuffer(capacity=8)
     steps = [0, 1, 2, 0, 1, 2, 0, 1, 2, 0, 1]
@@ -181,7 +219,8 @@ def test_buffer_episodes_in_a_wrapped_fifo():
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory, data_dir):
-    """A real one-epoch run (the recipe's code path, in-process: ~15 s)."""
+    """A real one-epoch run of a tiny config (the recipe's code path, in-process), shared by the
+    figure tests because training it is their slowest part."""
     from torchrl_diffil.trainers.run import run_diffil
 
     out = tmp_path_factory.mktemp("analysis") / "run"
@@ -191,16 +230,19 @@ def tiny_run(tmp_path_factory, data_dir):
 
 
 def test_episode_labels_and_rewards_match_the_trainer(tiny_run):
-    from torchrl_diffil.analysis import figures as F
+    from torchrl_diffil.analysis.episodes import learner_episode
+    from torchrl_diffil.analysis.features import episode_analysis
+    from torchrl_diffil.analysis.runs import load_run
     from torchrl_diffil.transforms import DIFFILReward
 
-    run = F.load_run(tiny_run)
+    run = load_run(tiny_run)
     assert run.models.training is False and run.scenario == "pend-to-cs" and run.epoch == 1
+    assert run.reward.frame_index == run.cfg.reward_frame_index == "next" and run.use_frame_label
     buf = run.buffers["target_learner"]
     with pytest.warns(UserWarning, match="no complete learner episode"):
-        ep = F.learner_episode(run, "buffer")
+        ep = learner_episode(run, "buffer")
     assert len(ep) == 50  # the learner's 50 steps (smoke budget), not the random initial fill
-    a = F.episode_analysis(run, ep)
+    a = episode_analysis(run, ep)
     # the rewards SAC was trained on: the trainer's bulk relabelling of the whole B^TL
     reward = DIFFILReward(run.models)
     seq_idx, extra = buf.next_sequence_index()
@@ -210,10 +252,28 @@ def test_episode_labels_and_rewards_match_the_trainer(tiny_run):
     fl, sl = a["frame_label"], a["seq_label"]
     np.testing.assert_allclose(a["reward"], -np.log(1 - fl[1:] * sl[1:] + 1e-12), rtol=1e-4, atol=1e-6)
     assert len(fl) == len(sl) == len(ep) + 1 and ((fl >= 0) & (fl <= 1) & (sl >= 0) & (sl <= 1)).all()
+    # frames and true rewards are the episode's own rows
+    np.testing.assert_array_equal(a["frames"][:-1], buf.data["pixels"][ep.rows].numpy())
+    np.testing.assert_array_equal(a["frames"][-1], buf.data["next_pixels"][ep.rows[-1]].numpy())
+    np.testing.assert_array_equal(a["true_reward"], buf.data["reward"][ep.rows].reshape(-1).numpy())
+
+    # a run whose F_f sees the current frame o_t (the appendix's reading): the figure's rewards
+    # are the trainer's relabelling with current_index, and F_f is taken at t, F_s at t + 1
+    run.reward = DIFFILReward(run.models, frame_index="current")
+    current = episode_analysis(run, ep)
+    expected = run.reward.rewards_from_features(run.reward.encode_frames(frames), seq_idx,
+                                                current_index=torch.arange(len(buf)))[ep.rows].reshape(-1)
+    np.testing.assert_allclose(current["reward"], expected.numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(current["reward"], -np.log(1 - fl[:-1] * sl[1:] + 1e-12), rtol=1e-4, atol=1e-6)
+    # a method without the frame label: F_s only
+    run.reward = DIFFILReward(run.models, use_frame_label=False)
+    np.testing.assert_allclose(episode_analysis(run, ep)["reward"], -np.log(1 - sl[1:] + 1e-12), rtol=1e-4,
+                               atol=1e-6)
 
 
 def test_analyze_writes_the_three_figures(tiny_run, tmp_path):
     from torchrl_diffil.analysis import figures as F
+    from torchrl_diffil.analysis.common import BUFFER_LABELS
 
     out = tmp_path / "analysis"
     result = _recipe("analyze").main([str(tiny_run), "--out", str(out), "--n-per-buffer", "30", "--tsne-iters",
@@ -224,7 +284,10 @@ def test_analyze_writes_the_three_figures(tiny_run, tmp_path):
     for name in ("tsne.png", "image_mapping.png", "reward_analysis.png"):
         assert (out / name).stat().st_size > 10_000
     saved = json.loads((out / "analysis.json").read_text())
-    assert saved["tsne"]["n_points"] == {k: 30 for k in F.BUFFER_LABELS}
+    assert saved["tsne"]["n_points"] == {k: 30 for k in BUFFER_LABELS}
+    for kind in ("sequence", "frame"):
+        assert 0 <= saved["tsne"][kind]["cross_domain_nn_rate"] <= 1
+        assert saved["tsne"][kind]["kl_divergence"] is None  # --tsne-iters 250: NaN, saved as null
     assert len(saved["mapping"]["se_rows"]) == 6 and saved["reward"]["TL"]["steps"] == 20
     assert result["mapping"]["tl_steps"][-1] == 20
 
@@ -236,3 +299,130 @@ def test_report_on_a_real_run(tiny_run, tmp_path):
     assert (cell["scenario"], cell["method"], cell["n"]) == ("pend-to-cs", "diffil", 1)
     assert cell["mean"] == pytest.approx(m["final_return_last10_mean"]) and cell["std"] == 0
     assert _png_size(tmp_path / "rep" / "curves" / "pend-to-cs.png") == R.CURVE_SIZE
+
+
+def test_tsne_summary_rate_is_the_feature_space_rate(tiny_run, tmp_path):
+    """The t-SNE figure's cross-domain nearest-neighbour rate is computed on the features of
+    the rows it draws, whatever embeds them: recomputed here from the same rows."""
+    from torchrl_diffil.analysis.common import BUFFER_LABELS
+    from torchrl_diffil.analysis.features import cross_domain_nn_rate, encode_frames, encode_sequences
+    from torchrl_diffil.analysis.figures import TSNE_SIZE, plot_tsne
+    from torchrl_diffil.analysis.runs import learner_rows, load_run
+
+    run = load_run(tiny_run)
+    summary = plot_tsne(run, tmp_path / "tsne.png", n_per_buffer=12, n_iter=250, seed=3)
+    assert _png_size(tmp_path / "tsne.png") == TSNE_SIZE
+    gen = torch.Generator().manual_seed(3)
+    frames, seqs, groups = [], [], []
+    for name in BUFFER_LABELS:
+        buf = run.buffers[name]
+        pool = learner_rows(run) if name == "target_learner" else torch.arange(len(buf))
+        idx = pool[torch.randperm(pool.numel(), generator=gen)[:12]]
+        td = buf.gather(idx, keys=["pixels", "pixels_seq"])
+        frames.append(encode_frames(run.models, td["pixels"]))
+        seqs.append(encode_sequences(run.models, td["pixels_seq"]))
+        groups += [name] * idx.numel()
+    groups = np.array(groups)
+    assert summary["frame"]["cross_domain_nn_rate"] == cross_domain_nn_rate(torch.cat(frames), groups)
+    assert summary["sequence"]["cross_domain_nn_rate"] == cross_domain_nn_rate(torch.cat(seqs), groups)
+
+
+# ------------------------------------------------------------------------------------ report: budgets
+def _with_budget(path: Path, name: str):
+    m = json.loads((path / "metrics.json").read_text())
+    m["config"]["budget"]["name"] = name
+    (path / "metrics.json").write_text(json.dumps(m))
+
+
+def test_report_keeps_budgets_apart_and_says_what_it_grouped(tmp_path, capsys):
+    """A 6-epoch quick run and a 1-epoch smoke run of the same scenario, method and seed are
+    two cells (two rows), not one average; the recipe prints the run directories of each cell."""
+    quick = [10.0, 20.0] * 6
+    _write_metrics(tmp_path / "quick" / "seed0", "cs-to-pend", "diffil", 0, quick)
+    _write_metrics(tmp_path / "quick" / "seed1", "cs-to-pend", "diffil", 1, [30.0, 50.0] * 6)
+    _write_metrics(tmp_path / "smoke" / "seed0", "cs-to-pend", "diffil", 0, [500.0, 700.0])
+    _with_budget(tmp_path / "smoke" / "seed0", "smoke")
+    summary = _recipe("report").main([str(tmp_path / "quick"), str(tmp_path / "smoke"), "--out", str(tmp_path / "rep")])
+    printed = capsys.readouterr()
+    assert "warning" not in printed.err  # not duplicates: nothing to warn about
+    cells = {c["budget"]: c for c in summary["cells"]}
+    assert set(cells) == {"quick, 6 epochs", "smoke, 1 epoch"}
+    assert cells["quick, 6 epochs"]["mean"] == pytest.approx(statistics.fmean([15.0, 40.0]))
+    assert cells["quick, 6 epochs"]["run_dirs"] == [str(tmp_path / "quick" / "seed0"), str(tmp_path / "quick" / "seed1")]
+    assert cells["smoke, 1 epoch"]["mean"] == 600.0 and cells["smoke, 1 epoch"]["n"] == 1
+    table = (tmp_path / "rep" / "table.md").read_text().splitlines()
+    assert table[0].startswith("| scenario | budget | DIFF-IL (ours) |")
+    rows = [line for line in table[2:] if line.startswith("| CS-to-Pend |")]
+    assert len(rows) == 2 and "quick, 6 epochs" in rows[0] and "smoke, 1 epoch" in rows[1]
+    out = printed.out
+    assert f"CS-to-Pend / DIFF-IL / quick, 6 epochs: 2 runs (seeds 0, 1): {tmp_path / 'quick' / 'seed0'}, " \
+           f"{tmp_path / 'quick' / 'seed1'}" in out
+    assert f"CS-to-Pend / DIFF-IL / smoke, 1 epoch: 1 run (seeds 0): {tmp_path / 'smoke' / 'seed0'}" in out
+    assert "## Cells" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_report_duplicate_of_equal_progress_keeps_the_first_and_says_so(tmp_path, capsys):
+    a, b = tmp_path / "a" / "seed0", tmp_path / "b" / "seed0"
+    _write_metrics(a, "pend-to-cs", "diffil", 0, [1.0, 2.0] * 3)
+    _write_metrics(b, "pend-to-cs", "diffil", 0, [5.0, 6.0] * 3)
+    summary = _recipe("report").main([str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "rep")])
+    err = capsys.readouterr().err
+    assert "warning: pend-to-cs / diffil / seed 0 (quick, 3 epochs) found twice" in err
+    assert f"counting {a} only, because both have 3 epochs done: the first found is kept" in err
+    (cell,) = summary["cells"]
+    assert cell["run_dirs"] == [str(a)] and cell["mean"] == 1.5
+
+
+# ------------------------------------------------------------------------------------ one source per fact
+def test_labels_come_from_the_registries():
+    from torchrl_diffil.analysis.common import BUFFER_COLORS, BUFFER_LABELS, method_label, scenario_title
+    from torchrl_diffil.objectives import BUFFER_NAMES, METHOD_NAMES, METHODS
+
+    assert tuple(BUFFER_LABELS) == tuple(BUFFER_COLORS) == BUFFER_NAMES
+    assert R.OUR_METHODS == METHOD_NAMES
+    assert all(method_label(m) == METHODS[m].label for m in METHOD_NAMES)
+    assert [method_label(m) for m in R.PAPER_BASELINES] == ["D3IL", "DeGAIL", "GWIL", "TPIL"]
+    assert method_label("unknown_method") == "unknown_method"
+    assert scenario_title("cs-to-pend") == "CS-to-Pend"
+
+
+def test_json_safe():
+    from torchrl_diffil.analysis.common import json_safe
+
+    assert json_safe({"a": [float("nan"), np.float32(1.5), np.int64(3), (float("inf"), 2)]}) == \
+        {"a": [None, 1.5, 3, [None, 2]]}
+
+
+def test_nothing_below_analysis_imports_it():
+    """Imports point down the layers: analysis may import every other layer, nothing in the
+    package imports analysis (only the recipes and benchmarks do)."""
+    import ast
+
+    pkg = ROOT / "torchrl_diffil"
+    offenders = []
+    for path in pkg.rglob("*.py"):
+        if (pkg / "analysis") in path.parents:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.ImportFrom):
+                names = [("." * node.level) + (node.module or "")] + [a.name for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            if any("analysis" in n.split(".") for n in names):
+                offenders.append(str(path.relative_to(ROOT)))
+    assert offenders == []
+
+
+def test_recipes_report_a_wrong_path_in_one_line(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit) as ex:
+        _recipe("report").main([str(tmp_path / "empty"), "--out", str(tmp_path / "rep")])
+    err = capsys.readouterr().err
+    assert ex.value.code == 2 and err.startswith("error: no recipes/diffil.py metrics.json found under")
+    assert len(err.strip().splitlines()) == 1
+    with pytest.raises(SystemExit) as ex:
+        _recipe("analyze").main([str(tmp_path / "empty"), "--figures", "reward"])
+    err = capsys.readouterr().err
+    assert ex.value.code == 2 and err.strip() == f"error: {tmp_path / 'empty'}: no config.yaml or metrics.json: " \
+                                                 "not a recipes/diffil.py run directory"

@@ -3,7 +3,6 @@ sequences within episodes, determinism, experts that load and act."""
 import json
 import warnings
 
-import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -241,7 +240,8 @@ def test_concurrent_builds_share_one_dataset(tmp_path):
 def test_expert_table_lists_every_shipped_expert():
     import json
 
-    from torchrl_diffil.data.experts import EXPERTS_DIR, expert_table
+    from torchrl_diffil.analysis.paper import expert_table
+    from torchrl_diffil.data.experts import EXPERTS_DIR
 
     table = expert_table()
     shipped = sorted(EXPERTS_DIR.glob("*.json"))
@@ -257,7 +257,7 @@ def test_sac_loss_same_values_with_and_without_vmap():
     """The twin Q-nets looped (the default, faster here) or vmapped: same losses and gradients."""
     from torchrl.data import Bounded
 
-    from torchrl_diffil.modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
+    from torchrl_diffil.modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
 
     obs_dim, act_dim, b = 5, 2, 32
     spec = Bounded(-torch.ones(act_dim), torch.ones(act_dim), (act_dim,))
@@ -270,7 +270,6 @@ def test_sac_loss_same_values_with_and_without_vmap():
     for vmap in (True, False):
         torch.manual_seed(0)
         actor = make_sac_actor(obs_dim, spec)
-        init_lazy(actor, obs_dim, spec)
         loss, _ = make_sac_loss(actor, make_sac_critic(obs_dim, act_dim), vmap=vmap)
         torch.manual_seed(1)  # the actions sampled inside the loss
         out = loss(td.clone())
@@ -282,3 +281,63 @@ def test_sac_loss_same_values_with_and_without_vmap():
     assert g_v.keys() == g_l.keys() and len(g_v) > 0
     for n in g_v:
         torch.testing.assert_close(g_v[n], g_l[n], rtol=1e-4, atol=1e-6, msg=n)
+
+
+def test_make_sac_actor_is_ready_and_draws_what_seeded_runs_expect():
+    """One call builds the actor, runs its forward pass and loads weights. The random draws of
+    building it (initialisation, then one action) are pinned: seeded expert and DIFF-IL runs
+    depend on them (the value below is what the earlier build-then-``init_lazy`` path drew)."""
+    from torchrl.data import Bounded
+
+    from torchrl_diffil.modules.sac import make_sac_actor, make_sac_critic
+
+    spec = Bounded(-torch.ones(1), torch.ones(1), (1,))
+    torch.manual_seed(0)
+    actor = make_sac_actor(3, spec)
+    make_sac_critic(3, 1)
+    assert torch.randint(2**62, ()).item() == 1450384923939037225, \
+        "building the SAC actor/critic draws differently: seeded runs no longer reproduce earlier numbers"
+    assert not any(isinstance(p, torch.nn.parameter.UninitializedParameter) for p in actor.parameters())
+
+    obs = TensorDict({"observation": torch.randn(4, 3)}, [4])
+    copy = make_sac_actor(3, spec, weights=actor.state_dict())
+    with torch.no_grad():
+        torch.testing.assert_close(copy.module[0](obs.clone())["loc"], actor.module[0](obs.clone())["loc"], rtol=0, atol=0)
+    with pytest.raises(RuntimeError, match="size mismatch"):
+        make_sac_actor(5, spec, weights=actor.state_dict())
+
+
+def test_load_expert_actor_holds_the_shipped_weights():
+    from torchrl_diffil.data import load_expert_actor
+    from torchrl_diffil.trainers.expert import load_expert_actor as reexported
+
+    assert reexported is load_expert_actor
+    shipped = sorted(p.stem for p in EXPERTS_DIR.glob("*.pt"))
+    if not shipped:
+        pytest.skip("no SAC expert shipped")
+    saved = torch.load(EXPERTS_DIR / f"{shipped[0]}.pt", weights_only=True)
+    actor = load_expert_actor(shipped[0], EXPERTS_DIR / f"{shipped[0]}.pt")
+    state = actor.state_dict()
+    assert state.keys() == saved.keys() and all(torch.equal(state[k], saved[k]) for k in saved)
+    with pytest.raises(ValueError, match="not a valid torchrl_diffil checkpoint"):
+        load_expert_actor(shipped[0], EXPERTS_DIR / f"{shipped[0]}.json")
+
+
+def test_td_from_state_rebuilds_a_saved_tensordict():
+    from torchrl_diffil.data.serialization import td_from_state
+    from torchrl_diffil.trainers.common import td_from_state as reexported
+
+    assert reexported is td_from_state
+    td = TensorDict({"a": torch.arange(6).reshape(3, 2), "next": {"b": torch.ones(3, 1, dtype=torch.bool)}}, [3])
+    back = td_from_state(td.to_dict())
+    assert back.batch_size == torch.Size([3]) and (back == td).all()
+
+
+def test_paper_results_cover_table1():
+    from torchrl_diffil.analysis.paper import PAPER_RESULTS
+    from torchrl_diffil.envs import SCENARIOS
+
+    assert set(PAPER_RESULTS) == set(SCENARIOS)
+    assert all(set(row) == {"diffil", "d3il", "degail", "gwil", "tpil"} for row in PAPER_RESULTS.values())
+    assert PAPER_RESULTS["pend-to-cs"]["diffil"] == (739.51, 48.54)
+    assert PAPER_RESULTS["cs-to-pend"]["d3il"] == (646.81, 127.35)

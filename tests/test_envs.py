@@ -136,7 +136,34 @@ def test_locomotion_reward_is_forward_velocity():
     b = make_backend("cheetah")
     b.reset(0)
     _, r, _ = b.step(np.zeros(6))
-    assert r == pytest.approx(float(b._physics.speed()))
+    assert r == pytest.approx(float(b.physics.speed()))
+
+
+def test_dm_control_reset_depends_on_the_seed_only():
+    """DMCBackend.reset(seed) reseeds the task's RandomState in place: same initial state as a
+    fresh back-end, whatever the back-end did before."""
+    used, fresh = make_backend("cs"), make_backend("cs")
+    used.reset(1)
+    for _ in range(5):
+        used.step(np.ones(1))
+    assert np.array_equal(used.reset(7), fresh.reset(7))
+    assert not np.array_equal(fresh.reset(7), fresh.reset(8))
+
+
+def test_find_transform_by_type():
+    from torchrl.envs import CatFrames, StepCounter
+
+    from torchrl_diffil.envs import find_transform
+    from torchrl_diffil.transforms import MujocoRender
+
+    env = make_env("pend", seed=0, episode=5)
+    env.reset()
+    render = find_transform(env, MujocoRender)
+    assert isinstance(render, MujocoRender) and render.render().shape == (3, 32, 32)
+    assert isinstance(find_transform(env, CatFrames), CatFrames)
+    with pytest.raises(LookupError, match="no MujocoRender.*StepCounter"):
+        find_transform(make_env("pend", from_pixels=False), MujocoRender)
+    assert isinstance(find_transform(make_env("pend", from_pixels=False), StepCounter), StepCounter)
 
 
 def test_physics_instability_truncates(monkeypatch):
@@ -190,7 +217,7 @@ print(hashlib.sha256(td["pixels"].numpy().tobytes()).hexdigest())
 
 
 def test_single_threaded_software_rendering_gives_the_same_frames():
-    """The package's LP_NUM_THREADS=0 default (render in the calling thread) only changes speed."""
+    """use_recipe_defaults()'s LP_NUM_THREADS=0 (render in the calling thread) only changes speed."""
     import os
     import subprocess
     import sys

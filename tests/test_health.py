@@ -12,6 +12,7 @@ from torchrl_diffil.trainers.health import (
     encoder_gradient_norms,
     health_flags,
     health_summary,
+    is_failure,
     label_means_by_mode,
     reward_distribution,
 )
@@ -58,6 +59,10 @@ def test_critic_diverging_needs_size_and_growth():
     assert health_flags({**_healthy_row(), "model/wasserstein_seq": 40.0}, history) == []  # grew, but small
     flags = health_flags({**_healthy_row(), "model/wasserstein_seq": 400.0}, history)
     assert flags and flags[0].startswith("critic diverging")
+    gp_history = [{"model/gradient_penalty": 20.0} for _ in range(10)]
+    flags = health_flags({**_healthy_row(), "model/gradient_penalty": 500.0}, gp_history)
+    assert [f.split(" (")[0] for f in flags] == ["critic diverging", "critic unconstrained"]
+    assert is_failure(flags[0]) and not is_failure(flags[1])  # a steep critic alone is a warning
     steady = [{"model/wasserstein_seq": 300.0} for _ in range(10)]
     assert health_flags({**_healthy_row(), "model/wasserstein_seq": 400.0}, steady) == []  # large, not growing
     assert health_flags({**_healthy_row(), "model/wasserstein_seq": 400.0}, history[:5]) == []  # too few epochs

@@ -258,6 +258,11 @@ def test_set_keys(models):
     out = loss_fn(renamed)
     for key in ref.keys():
         torch.testing.assert_close(out[key], ref[key], msg=key)
+    # None restores a key's default (torchrl's LossModule convention, via default_keys)
+    loss_fn.set_keys(source_expert=None, pixels_seq=None, step_count=None)
+    assert loss_fn.tensor_keys.pixels_seq == "pixels_seq" and ("source_expert", "pixels_seq") in loss_fn.in_keys
+    torch.manual_seed(1)
+    torch.testing.assert_close(loss_fn(td)["loss_critic"], ref["loss_critic"])
 
 
 def test_input_errors(models):

@@ -1,4 +1,6 @@
 """Behaviour of the DIFF-IL networks (torchrl_diffil.modules.networks)."""
+import math
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -145,3 +147,19 @@ def test_tensordict_wrappers():
     renamed = models.feature_module(in_key=("next", "pixels"), out_key=("next", "z"))
     out = renamed(TensorDict({("next", "pixels"): td["pixels"]}, batch_size=[5]))
     torch.testing.assert_close(out["next", "z"], td["feature"])
+
+
+def test_initialisation_is_xavier_uniform_with_zero_bias():
+    """Encoder and decoders start from Keras' default: Glorot/Xavier uniform weights, zero biases."""
+    models = make_diffil_models(image_size=32)
+    layers = [m for part in (models.encoder, models.decoder_source, models.decoder_target) for m in part.modules()
+              if isinstance(m, (torch.nn.Conv2d, torch.nn.ConvTranspose2d, torch.nn.Linear))]
+    assert len(layers) >= 14
+    for m in layers:
+        fan_in, fan_out = torch.nn.init._calculate_fan_in_and_fan_out(m.weight)
+        bound = math.sqrt(6.0 / (fan_in + fan_out))
+        w = m.weight.detach()
+        assert torch.count_nonzero(m.bias) == 0
+        assert float(w.abs().max()) <= bound
+        if w.numel() >= 2000:  # uniform on [-bound, bound]: std bound / sqrt(3)
+            assert float(w.std()) == pytest.approx(bound / math.sqrt(3), rel=0.1)

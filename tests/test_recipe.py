@@ -17,8 +17,9 @@ TINY = ["budget=smoke", "scenario=pend-to-cs", "scenario.model_train_num=5", "sc
         "scenario.rl_train_num=10", "rl_batch_size=32", "progress=false"]
 
 
-def _run(args, timeout=600, **kw):
-    env = {**os.environ, "MUJOCO_GL": "egl", "WANDB_MODE": "offline", "PYTHONWARNINGS": "ignore"}
+def _run(args, timeout=600, env_extra=None, **kw):
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    env.update({"MUJOCO_GL": "egl", "WANDB_MODE": "offline", "PYTHONWARNINGS": "ignore", **(env_extra or {})})
     return subprocess.run([sys.executable, str(RECIPE), *args], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=timeout, **kw)
 
@@ -97,21 +98,88 @@ def test_kill_and_resume(tmp_path, data_dir):
 
 @pytest.mark.parametrize("override, message", [
     (["scenario=pend-to-walker"], "pend-to-walker"),
+    (["scenario=nope"], "Could not find 'scenario/nope'; valid: cheetah-to-hopper, "),
+    (["budget=huge"], "Could not find 'budget/huge'; valid: paper, quick, smoke"),
     (["method=gail"], "valid: diffil, no_seq_wgan"),
     (["scenario.alpha=1.5"], "scenario.alpha"),
     (["scenario.model_batch_size=-4"], "scenario.model_batch_size"),
-    (["scenario.lamda_disc=3"], "lamda_disc"),
-    (["budget.epochs=many"], "epochs"),
+    (["budget.epochs=-3"], "config key 'budget.epochs' = -3: must be positive"),
+    (["scenario.lamda_disc=3"], "Key 'lamda_disc' not in 'ScenarioConfig'"),
+    (["+lamda_disc=3"], "unknown config key(s) lamda_disc"),
+    (["budget.epochs=many"], "Value 'many' of type 'str' could not be converted to Integer"),
+    (["seed=["], "cannot parse the override 'seed=['"),
     (["logger=tensorboardx"], "valid: csv, wandb, none"),
     (["reward_batchnorm=batch"], "valid: running, recalibrated"),
     (["sac_alpha_init=0"], "sac_alpha_init"),
 ])
 def test_bad_config_fails_before_work(tmp_path, override, message):
+    """A user's mistake: one clear line on stderr, exit code 2, no traceback, nothing built."""
     out = tmp_path / "bad"
     res = _run([*TINY, f"out_dir={out}", f"data_dir={tmp_path / 'd'}", *override], timeout=120)
-    assert res.returncode != 0
-    assert message in res.stderr + res.stdout
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
+    assert message in lines[0] and "Traceback" not in res.stderr + res.stdout
     assert not (tmp_path / "d").exists()  # no dataset was built
+    assert not out.exists()  # nothing written
+
+
+def test_bad_config_full_traceback_on_request(tmp_path):
+    res = _run([*TINY, f"out_dir={tmp_path / 'bad'}", "budget.epochs=-3"], timeout=120,
+               env_extra={"HYDRA_FULL_ERROR": "1"})
+    assert res.returncode == 1 and "Traceback" in res.stderr and "ConfigError" in res.stderr
+
+
+def test_user_error_messages_in_process():
+    """How each kind of mistake becomes one line (without a subprocess)."""
+    from hydra.errors import ConfigCompositionException, MissingConfigException, OverrideParseException
+    from omegaconf.errors import ValidationError
+
+    from torchrl_diffil.trainers.config import ConfigError
+    from torchrl_diffil.trainers.run import user_error_message
+
+    assert user_error_message(ConfigError("config key 'seed' = -1: bad")) == "config key 'seed' = -1: bad"
+    missing = MissingConfigException("In 'diffil': Could not find 'budget/x'\n\nAvailable options in 'budget':\n\tpaper",
+                                     missing_cfg_file="budget/x", options=["paper", "quick"])
+    assert user_error_message(missing) == "In 'diffil': Could not find 'budget/x'; valid: paper, quick"
+    try:
+        try:
+            raise ValidationError("Value 'x' could not be converted to Integer\n    full_key: seed")
+        except ValidationError as cause:
+            raise ConfigCompositionException("Error merging override seed=x") from cause
+    except ConfigCompositionException as err:
+        assert user_error_message(err) == "Error merging override seed=x: Value 'x' could not be converted to Integer"
+    assert user_error_message(OverrideParseException("a=[", "no viable alternative")) == \
+        "cannot parse the override 'a=[': no viable alternative"
+    assert user_error_message(RuntimeError("a real fault")) is None
+    assert user_error_message(ValueError("not ours")) is None
+
+
+def test_run_hydra_main_keeps_the_traceback_of_a_real_fault(capsys, monkeypatch):
+    from torchrl_diffil.trainers.config import ConfigError
+    from torchrl_diffil.trainers.run import run_hydra_main
+
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+
+    def fault():
+        raise RuntimeError("disk on fire")
+
+    with pytest.raises(SystemExit) as ex:
+        run_hydra_main(fault, task_function=fault)
+    err = capsys.readouterr().err
+    assert ex.value.code == 1 and "Traceback" in err and "RuntimeError: disk on fire" in err
+    assert "HYDRA_FULL_ERROR" not in os.environ  # restored
+
+    def mistake():
+        raise ConfigError("config key 'seed' = -1: must be >= 0")
+
+    with pytest.raises(SystemExit) as ex:
+        run_hydra_main(mistake)
+    assert ex.value.code == 2 and capsys.readouterr().err == "error: config key 'seed' = -1: must be >= 0\n"
+    monkeypatch.setenv("HYDRA_FULL_ERROR", "1")
+    with pytest.raises(ConfigError):
+        run_hydra_main(mistake)
+    assert os.environ["HYDRA_FULL_ERROR"] == "1"
 
 
 def test_unwritable_out_dir_reported(tmp_path):
@@ -125,7 +193,8 @@ def test_unwritable_out_dir_reported(tmp_path):
     else:
         target = ro / "sub"
     res = _run([*TINY, f"out_dir={target}", f"data_dir={tmp_path / 'd'}"], timeout=120)
-    assert res.returncode != 0 and "not writable" in res.stderr and str(target) in res.stderr
+    assert res.returncode == 2 and "not writable" in res.stderr and str(target) in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
 
 
 PAPER_PENDULUM = {  # Appendix B.3, "Hyperparameter setup for Pendulum tasks"
@@ -161,4 +230,4 @@ def test_scenario_yamls_pin_the_paper_tables():
         assert c["lambda_fcon"] == (0.1 if sid in ("ip-to-idp", "idp-to-ip") else 1.0)
         assert (c["lambda_gp"], c["alpha"], c["lambda_label_seq_source"], c["lambda_label_seq_target"],
                 c["lambda_label_frame"], c["model_lr"]) == (10, 0.5, 10, 1e-3, 10, 1e-3)
-        assert c["gp_scaled_by_disc"] is True  # our measured choice between the paper's two placements
+        assert c["gp_scaled_by_disc"] is True  # chosen between the paper's two placements: the other diverged (docs/measurements.md)

@@ -143,6 +143,13 @@ def test_relabel_from_features_equals_transform(models):
         ),
         current.compute_reward(pixels_seq, frames[current_index]),
     )
+    # the transform's own method decides which frame F_f sees, from its frame_index option
+    torch.testing.assert_close(
+        current.rewards_from_features(features, seq_index, current_index=current_index),
+        current.compute_reward(pixels_seq, frames[current_index]),
+    )
+    with pytest.raises(ValueError, match="current_index"):
+        current.rewards_from_features(features, seq_index)
     assert all(m.training for m in models.modules())
 
 

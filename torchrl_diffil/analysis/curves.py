@@ -1,9 +1,40 @@
-"""Learning curves: evaluation return against environment steps."""
+"""Learning curves: evaluation return against environment steps, with reference lines."""
 from __future__ import annotations
 
 from pathlib import Path
 
+from ..envs import ALL_SCENARIOS
+from .paper import PAPER_RESULTS
 from .plotting import pyplot, save_figure
+
+__all__ = ["plot_learning_curve", "target_references", "run_references", "plot_run_learning_curve"]
+
+
+def target_references(scenario: str, scale: float = 1.0) -> dict[str, float]:
+    """``{label: return}`` of the shipped target expert and of the target's random policy
+    (times ``scale``); empty when no expert ships for the target."""
+    from ..data.experts import expert_info
+
+    try:
+        info = expert_info(ALL_SCENARIOS[scenario][1])
+    except FileNotFoundError:
+        return {}
+    refs = {}
+    if info.get("expert_return_mean") is not None:
+        refs[f"target expert ({info.get('kind', 'shipped')})"] = info["expert_return_mean"] * scale
+    if info.get("random_return_mean") is not None:
+        refs["target random policy"] = info["random_return_mean"] * scale
+    return refs
+
+
+def run_references(scenario: str) -> dict[str, float]:
+    """The reference lines of one run's learning curve: the paper's final DIFF-IL return (when
+    Table 1 has the scenario) and :func:`target_references`."""
+    refs = {}
+    paper = PAPER_RESULTS.get(scenario, {}).get("diffil")
+    if paper:
+        refs["paper DIFF-IL"] = paper[0]
+    return {**refs, **target_references(scenario)}
 
 
 def plot_learning_curve(metrics: dict, path: str | Path, references: dict | None = None) -> Path:
@@ -28,3 +59,8 @@ def plot_learning_curve(metrics: dict, path: str | Path, references: dict | None
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def plot_run_learning_curve(metrics: dict, run_dir: str | Path) -> Path:
+    """``<run_dir>/learning_curve.png``: the run's curve with :func:`run_references`."""
+    return plot_learning_curve(metrics, Path(run_dir) / "learning_curve.png", run_references(metrics["scenario"]))

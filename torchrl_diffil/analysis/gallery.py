@@ -1,6 +1,7 @@
 """Render a gallery PNG: a few frames of every environment at the paper's resolution.
 
-Usage::
+Usage (the command line applies :func:`~torchrl_diffil.runtime.use_recipe_defaults`, so it
+renders headless; from Python, set ``MUJOCO_GL`` before the env modules are imported)::
 
     python -m torchrl_diffil.analysis.gallery --out docs/gallery.png
 
@@ -17,14 +18,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..envs import ENV_SPECS, make_env
 from .plotting import pyplot, save_figure
+
+# the env modules import mujoco, which reads MUJOCO_GL once: they are imported inside the
+# functions so that main() can apply use_recipe_defaults() first
 
 #: distance (m) placed on the root x joint for the "far end" frame of the locomotion bodies.
 FAR_X = {"cheetah": 8.0, "walker": 10.0, "hopper": 5.0}
 
 
 def episode_frames(env_id: str, n_frames: int = 6, seed: int = 0, steps: int = 200) -> list[np.ndarray]:
+    from ..envs import find_transform, make_env
+    from ..transforms import MujocoRender
+
     env = make_env(env_id, seed=seed, episode=steps)
     torch.manual_seed(seed)
     td = env.rollout(steps, break_when_any_done=True)
@@ -33,7 +39,7 @@ def episode_frames(env_id: str, n_frames: int = 6, seed: int = 0, steps: int = 2
     frames = [pix[i].permute(1, 2, 0).numpy() for i in idx]
     if env_id in FAR_X:
         backend = env.base_env.backend
-        render = env.transform[1]
+        render = find_transform(env, MujocoRender)
         import mujoco
 
         for x in (0.0, FAR_X[env_id]):
@@ -46,6 +52,8 @@ def episode_frames(env_id: str, n_frames: int = 6, seed: int = 0, steps: int = 2
 
 
 def make_gallery(out: str | Path, n_frames: int = 6, seed: int = 0) -> Path:
+    from ..envs import ENV_SPECS
+
     plt = pyplot()
 
     rows = {e: episode_frames(e, n_frames, seed) for e in ENV_SPECS}
@@ -74,6 +82,9 @@ def main(argv=None):
     p.add_argument("--frames", type=int, default=6)
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
+    from ..runtime import use_recipe_defaults
+
+    use_recipe_defaults()
     print(f"gallery written to {make_gallery(a.out, a.frames, a.seed)}")
 
 

@@ -2,54 +2,69 @@
 
 ``python recipes/report.py <runs...> --out <dir>`` (or :func:`write_report`) searches the
 given paths for ``metrics.json`` files written by ``recipes/diffil.py``, groups the runs by
-(scenario, method) as recorded **in** ``metrics.json`` (never from the path), and writes
+(scenario, method, budget) as recorded **in** ``metrics.json`` (never from the path), and writes
 
-* ``report.md``: the table, a per-run table, notes and links to the curves;
-* ``table.md``: the table alone; ``summary.json``: every number of the table;
+* ``report.md``: the table, which runs went into each cell, a per-run table, notes and
+  links to the curves;
+* ``table.md``: the table alone; ``summary.json``: every number of the table, with the run
+  directories of each cell;
 * ``curves/<scenario>.png``: evaluation return against learner env steps, one line per
-  method (mean over seeds, shaded ± std band), the paper's final DIFF-IL / ablation number
-  and the shipped target expert for reference.
+  method and budget (mean over seeds, shaded ± std band), the paper's final DIFF-IL /
+  ablation number and the shipped target expert for reference.
+
+A run's **budget** is its budget name and the epochs it planned (``quick, 6 epochs``):
+runs of different budgets are different cells, never averaged together (a 1-epoch smoke
+run beside 6-epoch quick runs is its own row).
 
 What a cell is (paper §5, Table 1): for each run, the mean of its last ``last`` (10)
 evaluation episodes (``eval_returns[-10:]``, all evaluation episodes in order); then the mean
-± std over the seeds of that (scenario, method). The std is the population std (``ddof=0``,
+± std over the seeds of that (scenario, method, budget). The std is the population std (``ddof=0``,
 numpy's default; 0 for one seed) — the paper does not say which it uses. For MuJoCo targets
 (Cheetah, Walker, Hopper) the table and curves show the return divided by the episode
 length (the mean forward velocity per step), which is what Table 1's 0-5 values look like
-(DESIGN §5); they are marked †. A run found twice (same scenario, method and seed, e.g. a
-copied directory) is counted once, keeping the copy with the most epochs, with a warning.
+(docs/design.md, paper readings); they are marked †. A run found twice (same scenario,
+method, budget and seed, e.g. a copied directory) is counted once, keeping the copy with the
+most epochs done (the first found when they tie), with a warning that names both and says
+which is kept and why.
 """
 from __future__ import annotations
 
 import json
-import math
 import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..envs import ENV_SPECS, ALL_SCENARIOS, PAPER_RESULTS
+from ..envs import ENV_SPECS, ALL_SCENARIOS
+from ..objectives import METHOD_NAMES
+from .common import PAPER_BASELINE_LABELS, json_safe, method_label, scenario_title
+from .curves import target_references
+from .paper import PAPER_RESULTS
 from .plotting import pyplot, save_figure
 
-__all__ = ["find_runs", "run_value", "uses_per_step", "summarize", "markdown_table", "runs_table",
-           "plot_scenario_curves", "write_report", "CellSummary", "OUR_METHODS", "PAPER_BASELINES",
+__all__ = ["find_runs", "run_value", "run_budget", "uses_per_step", "summarize", "markdown_table", "runs_table",
+           "cells_text", "plot_scenario_curves", "write_report", "CellSummary", "OUR_METHODS", "PAPER_BASELINES",
            "CURVE_SIZE"]
 
-#: our methods in table order (``recipes/diffil.py method=...``)
-OUR_METHODS = ("diffil", "no_seq_wgan", "no_frame_label", "seq_only")
-#: the other methods of the paper's Table 1 (paper numbers only)
-PAPER_BASELINES = ("d3il", "degail", "gwil", "tpil")
-METHOD_LABELS = {"diffil": "DIFF-IL", "no_seq_wgan": "W/O WGAN (Seq.)", "no_frame_label": "W/O F_label,f",
-                 "seq_only": "Seq. Mapping Only", "d3il": "D3IL", "degail": "DeGAIL", "gwil": "GWIL",
-                 "tpil": "TPIL"}
+#: our methods in table order (``recipes/diffil.py method=...``): the registry's order
+OUR_METHODS = METHOD_NAMES
+#: the other methods of the paper's Table 1 (paper numbers only), in its column order
+PAPER_BASELINES = tuple(PAPER_BASELINE_LABELS)
 CURVE_SIZE = (900, 540)  # PNG pixels (width, height) at dpi 100
 _REQUIRED = ("scenario", "method", "seed", "eval_returns", "history")
 
 
-def scenario_title(scenario: str) -> str:
-    s, t = ALL_SCENARIOS[scenario]
-    return f"{ENV_SPECS[s].name}-to-{ENV_SPECS[t].name}"
+def run_budget(metrics: dict) -> str:
+    """The budget a run was planned with, as grouped and shown: ``"<name>, <epochs> epochs"``
+    (the budget name of its config and the epochs it planned)."""
+    name = ((metrics.get("config") or {}).get("budget") or {}).get("name", "?")
+    epochs = metrics.get("epochs_planned", "?")
+    return f"{name}, {epochs} epoch{'' if epochs == 1 else 's'}"
+
+
+def _run_key(m: dict) -> tuple:
+    return m["scenario"], m["method"], run_budget(m), int(m["seed"])
 
 
 def uses_per_step(scenario: str) -> bool:
@@ -69,7 +84,8 @@ def find_runs(paths, *, scenarios=None, methods=None) -> list[dict]:
 
     Each returned dict is the metrics content plus ``"run_dir"``. Files that are not DIFF-IL
     run metrics (other keys, unreadable JSON) are skipped with a warning. Duplicates of
-    (scenario, method, seed) are counted once (the copy with the most epochs done).
+    (scenario, method, budget, seed) are counted once, with a warning naming both copies and
+    the one kept: the copy with the most epochs done, the first found when they tie.
     """
     files: list[Path] = []
     for p in map(Path, paths):
@@ -94,12 +110,15 @@ def find_runs(paths, *, scenarios=None, methods=None) -> list[dict]:
         if (scenarios and m["scenario"] not in scenarios) or (methods and m["method"] not in methods):
             continue
         m["run_dir"] = str(f.parent)
-        key = (m["scenario"], m["method"], int(m["seed"]))
+        key = _run_key(m)
         if key in runs:
             old = runs[key]
-            keep, drop = (m, old) if m.get("epochs_done", 0) > old.get("epochs_done", 0) else (old, m)
-            warnings.warn(f"{key} found twice ({old['run_dir']}, {m['run_dir']}): counting {keep['run_dir']} "
-                          f"({keep.get('epochs_done')} epochs) only", stacklevel=2)
+            new_done, old_done = m.get("epochs_done", 0), old.get("epochs_done", 0)
+            keep = m if new_done > old_done else old
+            why = (f"it has more epochs done ({max(new_done, old_done)} vs {min(new_done, old_done)})"
+                   if new_done != old_done else f"both have {old_done} epochs done: the first found is kept")
+            warnings.warn(f"{key[0]} / {key[1]} / seed {key[3]} ({key[2]}) found twice, in {old['run_dir']} and "
+                          f"{m['run_dir']}: counting {keep['run_dir']} only, because {why}", stacklevel=2)
             runs[key] = keep
         else:
             runs[key] = m
@@ -120,8 +139,12 @@ def run_value(metrics: dict, last: int = 10) -> float | None:
 # -------------------------------------------------------------------------------------------
 @dataclass
 class CellSummary:
+    """One cell of the table: the runs of one (scenario, method, budget), over seeds."""
+
     scenario: str
     method: str
+    budget: str = ""
+    run_dirs: list = field(default_factory=list)
     seeds: list = field(default_factory=list)
     values: list = field(default_factory=list)
     mean: float = float("nan")
@@ -136,16 +159,18 @@ class CellSummary:
         return len(self.values)
 
 
-def summarize(runs: list[dict], last: int = 10) -> dict[tuple[str, str], CellSummary]:
-    """``{(scenario, method): CellSummary}``: per-seed values, mean and population std."""
-    cells: dict[tuple[str, str], CellSummary] = {}
+def summarize(runs: list[dict], last: int = 10) -> dict[tuple[str, str, str], CellSummary]:
+    """``{(scenario, method, budget): CellSummary}``: per-seed values, mean and population std
+    (runs without an evaluation yet are left out)."""
+    cells: dict[tuple[str, str, str], CellSummary] = {}
     for m in runs:
         v = run_value(m, last)
         if v is None:
             continue
-        key = (m["scenario"], m["method"])
+        key = (m["scenario"], m["method"], run_budget(m))
         c = cells.setdefault(key, CellSummary(*key, per_step=uses_per_step(m["scenario"]),
                                               paper=PAPER_RESULTS.get(m["scenario"], {}).get(m["method"])))
+        c.run_dirs.append(m["run_dir"])
         c.seeds.append(int(m["seed"]))
         c.values.append(v)
         c.env_steps.append(int(m.get("env_steps", 0)))
@@ -165,11 +190,16 @@ def _scenario_order(scenarios) -> list[str]:
     return [s for s in ALL_SCENARIOS if s in set(scenarios)]
 
 
+def _method_order(methods) -> list[str]:
+    """Our methods in registry order, then any other method name found, sorted."""
+    methods = set(methods)
+    return [m for m in OUR_METHODS if m in methods] + sorted(methods - set(OUR_METHODS))
+
+
 def markdown_table(cells: dict, baselines: bool = True) -> str:
-    """Table 1 layout: a row per scenario, for each of our methods ``ours`` then ``paper``
-    columns, then the paper's other methods (``baselines``)."""
-    ours = [m for m in OUR_METHODS if any(k[1] == m for k in cells)]
-    ours += sorted({k[1] for k in cells} - set(OUR_METHODS))
+    """Table 1 layout: a row per scenario and budget, for each of our methods ``ours`` then
+    ``paper`` columns, then the paper's other methods (``baselines``)."""
+    ours = _method_order(k[1] for k in cells)
     cols: list[tuple[str, str]] = []
     for m in ours:
         cols.append((m, "ours"))
@@ -177,18 +207,33 @@ def markdown_table(cells: dict, baselines: bool = True) -> str:
             cols.append((m, "paper"))
     if baselines:
         cols += [(m, "paper") for m in PAPER_BASELINES]
-    header = ["scenario"] + [f"{METHOD_LABELS.get(m, m)} ({kind})" for m, kind in cols]
-    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(["---"] + ["---:"] * len(cols)) + " |"]
+    header = ["scenario", "budget"] + [f"{method_label(m)} ({kind})" for m, kind in cols]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(["---", "---"] + ["---:"] * len(cols)) + " |"]
     for s in _scenario_order({k[0] for k in cells}):
-        row = [scenario_title(s) + (" †" if uses_per_step(s) else "")]
-        for m, kind in cols:
-            if kind == "paper":
-                p = PAPER_RESULTS.get(s, {}).get(m)
-                row.append(_fmt(*p) if p else "—")
-            else:
-                c = cells.get((s, m))
-                row.append("—" if c is None else f"**{_fmt(c.mean, c.std)}** (n={c.n}{'*' if c.incomplete else ''})")
-        lines.append("| " + " | ".join(row) + " |")
+        for budget in sorted({k[2] for k in cells if k[0] == s}):
+            row = [scenario_title(s) + (" †" if uses_per_step(s) else ""), budget]
+            for m, kind in cols:
+                if kind == "paper":
+                    p = PAPER_RESULTS.get(s, {}).get(m)
+                    row.append(_fmt(*p) if p else "—")
+                else:
+                    c = cells.get((s, m, budget))
+                    row.append("—" if c is None else
+                               f"**{_fmt(c.mean, c.std)}** (n={c.n}{'*' if c.incomplete else ''})")
+            lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def cells_text(cells: dict, markdown: bool = False) -> str:
+    """Which runs went into each cell, one line per cell (``markdown``: a bullet list)."""
+    scenarios, methods = _scenario_order({k[0] for k in cells}), _method_order({k[1] for k in cells})
+    lines = []
+    for s, m, budget in sorted(cells, key=lambda k: (scenarios.index(k[0]), methods.index(k[1]), k[2])):
+        c = cells[s, m, budget]
+        dirs = ", ".join(f"`{d}`" if markdown else d for d in c.run_dirs)
+        line = (f"{scenario_title(s)} / {method_label(m)} / {budget}: {c.n} run{'s' * (c.n != 1)} "
+                f"(seeds {', '.join(map(str, c.seeds))}): {dirs}")
+        lines.append(f"- {line}" if markdown else line)
     return "\n".join(lines)
 
 
@@ -198,8 +243,8 @@ def runs_table(runs: list[dict], last: int = 10) -> str:
              f"last-{last} mean | run directory |", "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | --- |"]
     for m in runs:
         v = run_value(m, last)
-        budget = (m.get("config") or {}).get("budget", {}).get("name", "?")
-        lines.append(f"| {scenario_title(m['scenario'])} | {METHOD_LABELS.get(m['method'], m['method'])} | "
+        budget = run_budget(m)
+        lines.append(f"| {scenario_title(m['scenario'])} | {method_label(m['method'])} | "
                      f"{m['seed']} | {budget} | {m.get('epochs_done', '?')}/{m.get('epochs_planned', '?')} | "
                      f"{m.get('env_steps', 0):,} | {len(m['eval_returns'])} | "
                      f"{'—' if v is None else f'{v:.2f}'} | `{m['run_dir']}` |")
@@ -236,45 +281,33 @@ def seed_band(runs: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
         return grid, np.nanmean(ys, 0), np.nanstd(ys, 0), n
 
 
-def _target_references(scenario: str) -> dict[str, float]:
-    from ..data.experts import expert_info
-
-    try:
-        info = expert_info(ALL_SCENARIOS[scenario][1])
-    except FileNotFoundError:
-        return {}
-    k = _scale(scenario)
-    refs = {}
-    if info.get("expert_return_mean") is not None:
-        refs[f"target expert ({info.get('kind', 'shipped')})"] = info["expert_return_mean"] * k
-    if info.get("random_return_mean") is not None:
-        refs["target random policy"] = info["random_return_mean"] * k
-    return refs
-
-
 def plot_scenario_curves(runs: list[dict], scenario: str, out: str | Path, last: int = 10) -> Path:
-    """Learning curves of every method of ``scenario`` on one plot (mean ± std over seeds)."""
+    """Learning curves of every method (and budget) of ``scenario`` on one plot (mean ± std
+    over seeds; runs of different budgets are separate lines)."""
     plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(CURVE_SIZE[0] / 100, CURVE_SIZE[1] / 100))
     runs = [m for m in runs if m["scenario"] == scenario]
-    methods = [m for m in OUR_METHODS if any(r["method"] == m for r in runs)]
-    methods += sorted({r["method"] for r in runs} - set(OUR_METHODS))
-    for i, method in enumerate(methods):
-        group = [r for r in runs if r["method"] == method]
+    budgets = sorted({run_budget(r) for r in runs})
+    groups = [(method, budget) for method in _method_order(r["method"] for r in runs) for budget in budgets
+              if any(r["method"] == method and run_budget(r) == budget for r in runs)]
+    paper_drawn = set()
+    for i, (method, budget) in enumerate(groups):
+        group = [r for r in runs if r["method"] == method and run_budget(r) == budget]
         x, mean, std, n = seed_band(group)
         color = f"C{i}"
-        label = f"{METHOD_LABELS.get(method, method)} (ours, {len(group)} seed{'s' * (len(group) != 1)})"
+        of_budget = f", {budget}" if len(budgets) > 1 else ""
+        label = f"{method_label(method)} (ours{of_budget}, {len(group)} seed{'s' * (len(group) != 1)})"
         if x.size == 1:
             ax.errorbar(x, mean, yerr=std, fmt="o", color=color, label=label, capsize=3)
         else:
             ax.plot(x, mean, color=color, lw=1.6, label=label)
             ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2, lw=0)
         paper = PAPER_RESULTS.get(scenario, {}).get(method)
-        if paper:
-            ax.axhline(paper[0], color=color, ls="--", lw=1,
-                       label=f"{METHOD_LABELS.get(method, method)} paper final: {paper[0]:.2f}")
-    for j, (label, v) in enumerate(_target_references(scenario).items()):
+        if paper and method not in paper_drawn:
+            paper_drawn.add(method)
+            ax.axhline(paper[0], color=color, ls="--", lw=1, label=f"{method_label(method)} paper final: {paper[0]:.2f}")
+    for j, (label, v) in enumerate(target_references(scenario, _scale(scenario)).items()):
         ax.axhline(v, color="0.3" if j == 0 else "0.6", ls="-." if j == 0 else ":", lw=1, label=f"{label}: {v:.2f}")
     per_step = uses_per_step(scenario)
     ax.set_xlabel("learner env steps in the target env")
@@ -291,20 +324,11 @@ def plot_scenario_curves(runs: list[dict], scenario: str, out: str | Path, last:
 # -------------------------------------------------------------------------------------------
 # The report
 # -------------------------------------------------------------------------------------------
-def _json_safe(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
-
-
 def write_report(paths, out_dir: str | Path, *, last: int = 10, baselines: bool = True, scenarios=None,
                  methods=None) -> dict:
     """Find the runs under ``paths`` and write ``report.md``, ``table.md``, ``summary.json`` and
-    ``curves/<scenario>.png`` into ``out_dir``. Returns the summary (also in summary.json)."""
+    ``curves/<scenario>.png`` into ``out_dir``. Returns the summary (also in summary.json);
+    its ``"cells_text"`` says which run directories went into each cell."""
     out_dir = Path(out_dir)
     runs = find_runs(paths, scenarios=scenarios, methods=methods)
     if not runs:
@@ -323,10 +347,14 @@ def write_report(paths, out_dir: str | Path, *, last: int = 10, baselines: bool 
         "the scale Table 1's values appear to use; the learning curves use the same scale.",
         "\\* at least one run of the cell is incomplete (fewer epochs than planned): its last evaluation "
         "episodes are from where it stopped.",
+        "Runs are grouped by scenario, method and budget (budget name and epochs planned): runs of "
+        "different budgets are separate rows, never averaged together. Which runs went into each cell: "
+        "below.",
         "Our budgets are usually far below the paper's (see the env steps per run below): compare the "
         "numbers with that in mind.",
     ]
-    md = ["# DIFF-IL report", "", table, "", *[f"- {n}" for n in notes], "", "## Learning curves", ""]
+    md = ["# DIFF-IL report", "", table, "", *[f"- {n}" for n in notes], "", "## Cells", "",
+          cells_text(cells, markdown=True), "", "## Learning curves", ""]
     md += [f"![{scenario_title(s)}](curves/{p.name})" for s, p in curves.items()]
     md += ["", "## Runs", "", runs_table(runs, last), ""]
     (out_dir / "report.md").write_text("\n".join(md))
@@ -334,9 +362,10 @@ def write_report(paths, out_dir: str | Path, *, last: int = 10, baselines: bool 
     summary = {"last": last, "std": "population (ddof=0)",
                "cells": [{**asdict(c), "n": c.n} for c in cells.values()],
                "runs": [{k: m.get(k) for k in ("scenario", "method", "seed", "epochs_done", "epochs_planned",
-                                               "env_steps", "run_dir")} | {"value": run_value(m, last)}
+                                               "env_steps", "run_dir")} | {"budget": run_budget(m),
+                                                                           "value": run_value(m, last)}
                         for m in runs],
-               "curves": {s: str(p) for s, p in curves.items()}}
-    summary = _json_safe(summary)
+               "curves": {s: str(p) for s, p in curves.items()}, "cells_text": cells_text(cells)}
+    summary = json_safe(summary)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

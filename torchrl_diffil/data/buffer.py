@@ -12,20 +12,27 @@ contiguous, so the sequence ending at row ``i`` is rows ``i-3 .. i`` clamped to 
 episode start (``i - step_count[i]``) and, for a FIFO that wrapped, to the oldest row still
 stored. Clamping repeats the first frame: the same padding as ``pixels_seq`` online.
 
-Why not ``torchrl``'s ``SliceSampler``: measured here, index arithmetic is ~3x faster for
-batches of 4-frame sequences (DESIGN.md section 6), and the static datasets need no sampler
+Why not ``torchrl``'s ``SliceSampler``: index arithmetic is faster for batches of 4-frame
+sequences (docs/measurements.md), and the static datasets need no sampler
 state. ``next_pixels`` doubles the frame storage (not 4x as storing sequences would): it
 keeps every transition's reward frame available even at episode ends.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import unravel_key
 
+from torchrl.data import ReplayBuffer
+from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.data.replay_buffers.storages import Storage
+from torchrl.data.replay_buffers.writers import Writer
+
 from ..transforms.pixels import SEQ_LEN
 
-__all__ = ["FrameBuffer", "TRANSITION_KEYS"]
+__all__ = ["FrameBuffer", "TRANSITION_KEYS", "FrameStorage", "FrameWriter", "FrameSampler", "frame_replay_buffer"]
 
 TRANSITION_KEYS = ("pixels", "next_pixels", "observation", "next_observation", "action", "reward",
                    "terminated", "truncated", "done", "step_count", "episode_length")
@@ -61,8 +68,8 @@ class FrameBuffer:
                 self.extend(data)
 
     # -- writing -----------------------------------------------------------------------------
-    def extend(self, rows: TensorDictBase) -> None:
-        """Append rows (time-ordered transitions) FIFO."""
+    def extend(self, rows: TensorDictBase) -> torch.Tensor:
+        """Append rows (time-ordered transitions) FIFO; returns the storage rows written."""
         rows = rows.select(*TRANSITION_KEYS)
         if self._data is None:
             self._data = _zeros_like_rows(rows, self.capacity)
@@ -73,6 +80,7 @@ class FrameBuffer:
         self._data[idx] = rows
         self._cursor = int((self._cursor + n) % self.capacity)
         self._size = min(self.capacity, self._size + n)
+        return idx
 
     def __len__(self) -> int:
         return self._size
@@ -168,7 +176,7 @@ class FrameBuffer:
         self._size, self._cursor = int(state["size"]), int(state["cursor"])
         self._data = None
         if state["data"] is not None:
-            from ..trainers.common import td_from_state
+            from .serialization import td_from_state
 
             stored = td_from_state(state["data"])
             self._data = stored if stored.shape[0] == self.capacity else \
@@ -209,3 +217,135 @@ def transitions_from_rollout(td: TensorDictBase) -> TensorDict:
         },
         batch_size=[td.shape[0]],
     )
+
+
+# ------------------------------------------------------------------------------------------
+# The same buffer inside torchrl's ReplayBuffer
+# ------------------------------------------------------------------------------------------
+class FrameStorage(Storage):
+    """A torchrl :class:`~torchrl.data.replay_buffers.Storage` over a :class:`FrameBuffer`.
+
+    ``get(index)`` returns :meth:`FrameBuffer.gather`: the rows with their 4-frame
+    ``pixels_seq`` and ``("next", "pixels_seq")``, gathered by index from frames stored once
+    (only ``keys`` when given: e.g. the model losses' keys, which skips copying the rows' own
+    frames). Writes go through :class:`FrameWriter` (FIFO, time order kept). Several storages
+    may view one :class:`FrameBuffer`.
+    """
+
+    def __init__(self, buffer: FrameBuffer, keys=None):
+        super().__init__(max_size=buffer.capacity)
+        self.buffer = buffer
+        self.keys = keys
+
+    def set(self, cursor, data, *, set_cursor: bool = True):
+        raise RuntimeError("FrameStorage keeps transitions in time order: write through FrameWriter / ReplayBuffer.extend")
+
+    def get(self, index) -> TensorDict:
+        return self.buffer.gather(torch.as_tensor(index, dtype=torch.long).reshape(-1), keys=self.keys)
+
+    def __len__(self) -> int:
+        return len(self.buffer)
+
+    def state_dict(self) -> dict:
+        return self.buffer.state_dict()
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.buffer.load_state_dict(state_dict)
+
+    def _empty(self) -> None:
+        self.buffer = FrameBuffer(capacity=self.buffer.capacity)
+
+    def dumps(self, path) -> None:
+        torch.save(self.state_dict(), Path(path) / "frame_storage.pt")
+
+    def loads(self, path) -> None:
+        self.load_state_dict(torch.load(Path(path) / "frame_storage.pt", weights_only=True))
+
+
+class FrameWriter(Writer):
+    """FIFO writer of time-ordered transitions into a :class:`FrameStorage` (oldest replaced first)."""
+
+    def add(self, data: TensorDictBase) -> torch.Tensor:
+        return self.extend(data.unsqueeze(0))
+
+    def extend(self, data: TensorDictBase) -> torch.Tensor:
+        return self._storage.buffer.extend(data)
+
+    def _empty(self, empty_write_count: bool = True) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        return {}  # the cursor lives in the storage's FrameBuffer
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        pass
+
+    def dumps(self, path) -> None:
+        pass
+
+    def loads(self, path) -> None:
+        pass
+
+
+class FrameSampler(Sampler):
+    """Uniform row indices drawn from an explicit ``torch.Generator`` (reproducible, and its
+    state is part of :meth:`state_dict`); the same draws as :meth:`FrameBuffer.sample_indices`."""
+
+    def __init__(self, generator: torch.Generator | None = None):
+        super().__init__()
+        self.generator = generator
+
+    def sample(self, storage: FrameStorage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        return storage.buffer.sample_indices(batch_size, self.generator), {}
+
+    def _empty(self) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        return {} if self.generator is None else {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        if self.generator is not None and "generator" in state_dict:
+            self.generator.set_state(state_dict["generator"])
+
+    def dumps(self, path) -> None:
+        torch.save(self.state_dict(), Path(path) / "frame_sampler.pt")
+
+    def loads(self, path) -> None:
+        self.load_state_dict(torch.load(Path(path) / "frame_sampler.pt", weights_only=True))
+
+
+def _collate_identity(batch):
+    return batch  # FrameStorage.get already returns one batched TensorDict
+
+
+def frame_replay_buffer(buffer: FrameBuffer, *, batch_size: int | None = None,
+                        generator: torch.Generator | None = None, transform=None, keys=None) -> ReplayBuffer:
+    """A torchrl :class:`~torchrl.data.ReplayBuffer` over ``buffer``: :class:`FrameStorage`,
+    :class:`FrameSampler`, :class:`FrameWriter`.
+
+    ``rb.extend(rows)`` appends time-ordered transitions (:func:`transitions_from_rollout`
+    rows); ``rb.sample()`` returns gathered rows with ``pixels_seq`` and ``("next",
+    "pixels_seq")``, so a :class:`~torchrl_diffil.transforms.DIFFILReward` passed as
+    ``transform`` labels each sampled batch with the current models.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_diffil.data import FrameBuffer, TRANSITION_KEYS, frame_replay_buffer
+        >>> n = 10  # one episode of 10 transitions
+        >>> shapes = {"pixels": (3, 32, 32), "next_pixels": (3, 32, 32), "observation": (3,),
+        ...           "next_observation": (3,), "action": (1,)}
+        >>> rows = TensorDict({k: torch.zeros(n, *shapes.get(k, (1,)),
+        ...                    dtype=torch.uint8 if "pixels" in k else torch.float32) for k in TRANSITION_KEYS}, [n])
+        >>> rows["step_count"] = torch.arange(n).reshape(n, 1)
+        >>> rows["episode_length"] = torch.full((n, 1), n)
+        >>> rb = frame_replay_buffer(FrameBuffer(capacity=100), batch_size=4, generator=torch.Generator().manual_seed(0))
+        >>> rb.extend(rows).tolist()
+        [0, 1, 2, 3, 4, 5, 6, 7, 8, 9]
+        >>> batch = rb.sample()
+        >>> batch["pixels_seq"].shape, batch["next", "pixels_seq"].shape
+        (torch.Size([4, 4, 3, 32, 32]), torch.Size([4, 4, 3, 32, 32]))
+    """
+    return ReplayBuffer(storage=FrameStorage(buffer, keys), sampler=FrameSampler(generator), writer=FrameWriter(),
+                        transform=transform, batch_size=batch_size, collate_fn=_collate_identity)

@@ -7,8 +7,11 @@ next to a random policy's. SAC weights sit beside it as ``<env_id>.pt`` and load
 
 Where SAC could not produce an expert that clearly solves its task within an affordable CPU
 budget (DMC pendulum swing-up: return 0 after 80K SAC steps here, a sparse-reward
-exploration failure, DESIGN.md section 6), the expert is a scripted controller that does;
-its JSON says so.
+exploration failure; docs/design.md, environments), the expert is a scripted controller that
+does; its JSON says so.
+
+The markdown table of the shipped experts is rendered by
+:func:`torchrl_diffil.analysis.paper.expert_table`.
 """
 from __future__ import annotations
 
@@ -20,9 +23,11 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from ..envs import ENV_SPECS, check_env_id
+from ..envs import ENV_SPECS, check_env_id, make_env
+from ..modules.sac import DirectPolicy, deterministic_policy, make_sac_actor
+from .serialization import safe_load
 
-__all__ = ["expert_table", "EXPERTS_DIR", "PendulumSwingUp", "load_expert", "expert_info", "expert_fingerprint"]
+__all__ = ["EXPERTS_DIR", "PendulumSwingUp", "load_expert", "load_expert_actor", "expert_info", "expert_fingerprint"]
 
 EXPERTS_DIR = Path(__file__).resolve().parent.parent / "experts"
 
@@ -67,30 +72,6 @@ def expert_info(env_id: str) -> dict:
     return json.loads(path.read_text())
 
 
-def expert_table() -> str:
-    """Markdown table of every shipped expert: kind, budget, expert vs random return (the
-    README's table; ``python recipes/install_expert.py --table``). MuJoCo returns also per step."""
-    rows = ["| source env | kind | budget | expert return | random return |", "| --- | --- | --- | --- | --- |"]
-    for env_id, spec in ENV_SPECS.items():
-        if not (EXPERTS_DIR / f"{env_id}.json").exists():
-            continue
-        r = expert_info(env_id)
-        if r["kind"] == "sac":
-            t = r["training"]
-            kind, budget = "torchrl SAC on states", f"{t['steps'] // 1000}K env steps, {t['wall_time_s'] / 60:.0f} min"
-        else:
-            kind, budget = f"scripted ({r['controller']})", "—"
-        cells = []
-        for who in ("expert", "random"):
-            m, sd = r[f"{who}_return_mean"], r[f"{who}_return_std"]
-            cell = f"{m:.1f} ± {sd:.1f}"
-            if spec.family == "mujoco":
-                cell += f" ({m / r['episode_length']:.2f}/step)"
-            cells.append(cell)
-        rows.append(f"| {env_id} | {kind} | {budget} | {cells[0]} | {cells[1]} |")
-    return "\n".join(rows)
-
-
 def expert_fingerprint(env_id: str) -> str:
     """A hash identifying the expert (its weights, or its scripted definition)."""
     info = expert_info(env_id)
@@ -101,24 +82,27 @@ def expert_fingerprint(env_id: str) -> str:
     return h.hexdigest()[:16]
 
 
+def load_expert_actor(env_id: str, path: str | Path):
+    """The SAC actor of ``env_id`` (:func:`~torchrl_diffil.modules.sac.make_sac_actor`) holding
+    the weights at ``path`` (an ``actor.pt`` written by
+    :func:`~torchrl_diffil.trainers.expert.train_sac_expert`, or a shipped ``<env_id>.pt``)."""
+    env_id = check_env_id(env_id)
+    action_spec = make_env(env_id, from_pixels=False).action_spec
+    return make_sac_actor(ENV_SPECS[env_id].state_dim, action_spec, weights=safe_load(path))
+
+
 def load_expert(env_id: str, deterministic: bool = True) -> TensorDictModuleBase:
     """The source expert of ``env_id`` as a tensordict policy ``observation -> action``.
 
     ``deterministic=True`` (how ``B^SE`` is collected): a SAC expert's mean action, as a
-    plain module (:func:`~torchrl_diffil.modules.sac.deterministic_policy`, ~5x cheaper per
-    step than the ``ProbabilisticActor``). ``deterministic=False`` returns the TorchRL
+    plain module (:func:`~torchrl_diffil.modules.sac.deterministic_policy`: no distribution
+    built per step, so cheaper than the ``ProbabilisticActor``, docs/measurements.md). ``deterministic=False`` returns the TorchRL
     ``ProbabilisticActor`` itself (stochastic under ``ExplorationType.RANDOM``).
     """
     info = expert_info(env_id)
     if info["kind"] == "scripted":
-        from ..modules.sac import DirectPolicy
-
         return DirectPolicy(_SCRIPTED[info["controller_env"]](**info.get("params", {})))
     if info["kind"] == "sac":
-        from ..trainers.expert import load_expert_actor
-
-        from ..modules.sac import deterministic_policy
-
         actor = load_expert_actor(env_id, EXPERTS_DIR / f"{env_id}.pt")
         return deterministic_policy(actor) if deterministic else actor
     raise ValueError(f"expert {env_id}: unknown kind {info['kind']!r}")

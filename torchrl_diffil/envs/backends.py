@@ -8,13 +8,14 @@ paper *evaluates* with (never used for imitation).
 We do not go through ``torchrl.envs.DMControlWrapper`` / ``GymWrapper`` here because the
 paper's environments are *modified* tasks (fixed Reacher targets, a 3-joint Reacher,
 velocity-only locomotion rewards, v4-style observations, physics errors as truncation) and
-because the per-step overhead of those wrappers is a measurable fraction of a 1 ms render.
+because the per-step overhead of those wrappers is a sizeable share of a fast persistent-renderer
+frame (docs/measurements.md).
 The TorchRL env built on top (:class:`~torchrl_diffil.envs.MujocoTaskEnv`) is ~60 lines.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -87,6 +88,9 @@ def _flatten(obs: dict) -> np.ndarray:
 class DMCBackend(Backend):
     """A dm_control suite task stepped directly (no time limit: TorchRL's StepCounter truncates).
 
+    :attr:`physics` is the task's dm_control ``Physics`` (e.g. for ``physics.render`` or
+    ``physics.speed()``); ``model`` / ``data`` are its raw ``mujoco`` structs.
+
     Args:
         domain, task: dm_control suite names.
         reward: optional ``f(physics) -> float`` replacing the task reward (the locomotion
@@ -114,12 +118,18 @@ class DMCBackend(Backend):
         self.visual_radii = visual_radii or {}
         self.obs_dim = _flatten(self._task.get_observation(self._physics)).size
 
+    @property
+    def physics(self):
+        """The dm_control ``Physics`` this back-end steps (shared, not a copy)."""
+        return self._physics
+
     def _obs(self) -> np.ndarray:
         return self._check_finite(_flatten(self._task.get_observation(self._physics)))
 
     def reset(self, seed: int) -> np.ndarray:
-        # dm_control tasks draw their initial state from ``task.random``.
-        self._task._random = np.random.RandomState(seed)
+        # dm_control tasks draw their initial state from ``task.random`` (a numpy RandomState):
+        # reseeding it in place puts it in the same state as a fresh ``RandomState(seed)``.
+        self._task.random.seed(seed)
         with self._physics.reset_context():
             self._task.initialize_episode(self._physics)
         return self._obs()

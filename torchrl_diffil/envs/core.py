@@ -28,8 +28,8 @@ class MujocoTaskEnv(EnvBase):
     *truncated* instead of crashing the run; ``physics_failures`` counts such episodes.
 
     ``device=None`` (default): device-less tensordicts, the cheap choice on CPU (tensordicts
-    that carry a device pay a check per entry: ~10% of a rendered step, measured); pass a
-    device to get tensors there.
+    that carry a device pay a check per entry and step, docs/measurements.md); pass a device
+    to get tensors there.
 
     Seeding: :meth:`set_seed` seeds a numpy generator that draws one integer seed per reset,
     so the same seed gives the same sequence of initial states (and the same frames).
@@ -85,7 +85,7 @@ class MujocoTaskEnv(EnvBase):
                 **self._flags(terminated, truncated),
             },
             batch_size=[],
-            # on the env's device: a device-less result is moved with a whole-tensordict
-            # ``.to`` when EnvBase.step nests it under "next" (~0.25 ms a step, measured)
+            # on the env's device: a device-less result would be moved with a whole-tensordict
+            # ``.to`` when EnvBase.step nests it under "next", every step (docs/measurements.md)
             device=self.device,
         )

@@ -16,18 +16,14 @@ resolution for a whole episode, checked in ``docs/gallery.png``):
 """
 from __future__ import annotations
 
-import os
+from torchrl.envs import Compose, StepCounter, Transform, TransformedEnv
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless; must precede any mujoco/dm_control import
+from ..transforms.pixels import SEQ_LEN, MujocoRender, frame_sequence_transforms
+from .backends import Camera, DMCBackend, GymBackend, ReacherBackend
+from .core import MujocoTaskEnv
+from .specs import ENV_SPECS, check_env_id
 
-from torchrl.envs import Compose, StepCounter, TransformedEnv  # noqa: E402
-
-from ..transforms.pixels import SEQ_LEN, MujocoRender, frame_sequence_transforms  # noqa: E402
-from .backends import Camera, DMCBackend, GymBackend, ReacherBackend  # noqa: E402
-from .core import MujocoTaskEnv  # noqa: E402
-from .specs import ENV_SPECS, check_env_id  # noqa: E402
-
-__all__ = ["make_env", "make_backend"]
+__all__ = ["make_env", "make_backend", "find_transform"]
 
 
 def _forward_speed(physics):
@@ -102,12 +98,17 @@ def make_env(env_id: str, *, from_pixels: bool = True, seed: int | None = None,
         image_size: override the table's image size.
         frame_stack: sequence length ``L`` (4 in the paper).
         device: device of the env's tensordicts; ``None`` (default) leaves them device-less,
-            which is ~10% faster per step on CPU than ``"cpu"`` (measured).
+            which skips a device check per entry and step on CPU (docs/measurements.md).
         render_kwargs: forwarded to :class:`~torchrl_diffil.transforms.MujocoRender`.
 
     Keys: ``observation``, ``action``, ``step_count``, ``done``/``terminated``/``truncated``,
     ``("next", "reward")`` = the true task reward (for evaluation only), ``pixels``,
     ``pixels_seq``.
+
+    Headless rendering needs ``MUJOCO_GL`` set (e.g. ``egl``) before ``mujoco`` is first
+    imported: set it yourself or call :func:`torchrl_diffil.runtime.use_recipe_defaults`.
+    Get at a transform of the pipeline by type with :func:`find_transform` (e.g. the
+    ``MujocoRender`` to render the current state).
     """
     env_id = check_env_id(env_id)
     spec = ENV_SPECS[env_id]
@@ -120,3 +121,23 @@ def make_env(env_id: str, *, from_pixels: bool = True, seed: int | None = None,
     if seed is not None:
         env.set_seed(seed)
     return env
+
+
+def find_transform(env: TransformedEnv, transform_type: type[Transform]) -> Transform:
+    """The first transform of ``env`` (searched through nested ``Compose``) that is a
+    ``transform_type``, e.g. ``find_transform(make_env("cs"), MujocoRender).render()``.
+
+    Raises ``LookupError`` naming the transforms present when there is none."""
+    def walk(t):
+        if isinstance(t, Compose):
+            for child in t.transforms:
+                yield from walk(child)
+        else:
+            yield t
+
+    found = list(walk(env.transform))
+    for t in found:
+        if isinstance(t, transform_type):
+            return t
+    raise LookupError(f"no {transform_type.__name__} in this env's transforms: "
+                      f"{[type(t).__name__ for t in found]}")

@@ -66,13 +66,14 @@ def _to_memory_format(x: torch.Tensor, channels_last: bool) -> torch.Tensor:
     return x.contiguous(memory_format=torch.channels_last) if channels_last else x
 
 
-def _init_conv_weights(module: nn.Module, negative_slope: float) -> None:
-    """He (Kaiming) initialisation for LeakyReLU, zero biases, on every (transposed) conv and linear.
+def _init_conv_weights(module: nn.Module) -> None:
+    """Xavier (Glorot) uniform weights and zero biases on every (transposed) conv and linear layer.
 
-    PyTorch's default initialisation shrinks the signal about threefold per layer: through
-    the encoder's seven layers the random-init features were nearly constant across images
-    (between-image spread ~1e-3 of their norm), which the critics' input BatchNorm then
-    amplifies. He initialisation keeps random-init features informative.
+    This is Keras' default (``glorot_uniform``, zero bias), the framework of the authors' code.
+    PyTorch's default initialisation shrinks the signal about threefold per layer: through the
+    encoder's seven layers the random-init features were nearly constant across images, which
+    the critics' input BatchNorm then amplifies; Xavier keeps random-init features informative
+    (docs/measurements.md).
     """
     for m in module.modules():
         if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)):
@@ -94,14 +95,14 @@ class Encoder(nn.Module):
 
     Six 3x3 convolutions (16 s1, 16 s2, 32 s1, 32 s2, 64 s1, 64 s2, padding 1), each followed
     by a LeakyReLU, then flatten and a linear layer to ``feature_dim`` units (no activation).
-    Weights use He initialisation (:func:`_init_conv_weights`).
+    Weights use Xavier (Glorot) uniform initialisation, biases zero (:func:`_init_conv_weights`).
 
     Args:
         image_size (int): height and width ``H = W`` of the frames (a multiple of 8, e.g. 32,
             48 or 64).
         feature_dim (int, optional): size of a frame feature ``z_t``. Defaults to ``32``.
         channels_last (bool, optional): run the convolutions in ``channels_last`` memory format
-            (faster on CPU, DESIGN §6). Defaults to ``False``.
+            (faster on CPU, docs/measurements.md). Defaults to ``False``.
         negative_slope (float, optional): LeakyReLU slope. The paper does not give it; defaults
             to PyTorch's ``0.01``.
 
@@ -139,7 +140,7 @@ class Encoder(nn.Module):
         self.convs = nn.Sequential(*layers)
         side = image_size // _DOWNSAMPLING
         self.fc = nn.Linear(in_ch * side * side, feature_dim)
-        _init_conv_weights(self, negative_slope)
+        _init_conv_weights(self)
         if channels_last:
             self.convs.to(memory_format=torch.channels_last)
 
@@ -192,8 +193,8 @@ class Encoder(nn.Module):
         self._check_shape(pixels)
         batch_shape = pixels.shape[:-3]
         # the memory-layout change on the uint8 frames (4x fewer bytes than on floats), then the
-        # scaling: the same values as preprocess -> channels_last (bit for bit), 21 vs 31 ms for
-        # 2,048 frames at 32 px (measured)
+        # scaling: the same values as preprocess -> channels_last (bit for bit), faster
+        # (docs/measurements.md)
         frames = _to_memory_format(pixels.reshape(-1, *self.image_shape), self.channels_last)
         return self._encode(self.preprocess(frames), batch_shape)
 
@@ -246,7 +247,7 @@ class Decoder(nn.Module):
             in_ch = out_ch
         layers.append(nn.ConvTranspose2d(in_ch, 3, 3, stride=1, padding=1))
         self.deconvs = nn.Sequential(*layers)
-        _init_conv_weights(self, negative_slope)
+        _init_conv_weights(self)
         if channels_last:
             self.deconvs.to(memory_format=torch.channels_last)
 
@@ -348,7 +349,7 @@ class SequenceEncoder(nn.Module):
 class DIFFILModels(nn.Module):
     """Container of the seven DIFF-IL networks, with parameter groups and TensorDict wrappers.
 
-    Parameter groups follow who each loss trains (DESIGN §5):
+    Parameter groups follow who each loss trains (docs/design.md#paper-readings):
 
     * :meth:`critic_parameters` — ``critic_frame``, ``critic_seq`` (``L_disc``, Eq. A.1);
     * :meth:`generator_parameters` — ``encoder``, ``decoder_source``, ``decoder_target``,

@@ -6,31 +6,49 @@ env's action spec. Used for the source experts and for the target learner.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import torch
+from tensordict import TensorDict
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.data import Bounded
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
-__all__ = ["make_sac_actor", "make_sac_critic", "make_sac_loss", "make_random_policy", "SAC_HIDDEN"]
+__all__ = ["make_sac_actor", "make_sac_critic", "make_sac_loss", "make_random_policy", "deterministic_policy",
+           "DirectPolicy", "UniformRandomPolicy", "SAC_HIDDEN"]
 
 SAC_HIDDEN = (256, 256)
 
 
-def make_sac_actor(obs_dim: int, action_spec: Bounded, hidden=SAC_HIDDEN, obs_key="observation") -> ProbabilisticActor:
-    """Tanh-Gaussian policy ``pi(a|s)``; keys ``obs_key`` -> ``loc, scale, action``."""
+def make_sac_actor(obs_dim: int, action_spec: Bounded, hidden=SAC_HIDDEN, obs_key="observation", *,
+                   weights: Mapping[str, torch.Tensor] | None = None) -> ProbabilisticActor:
+    """A ready tanh-Gaussian policy ``pi(a|s)``; keys ``obs_key`` -> ``loc, scale, action``.
+
+    Ready: its layers have their shapes (``obs_dim`` is given, nothing is lazy), it has run
+    one forward pass on a zero observation (which checks the key and spec wiring before any
+    optimizer is built, and draws one action from the global torch RNG: seeded runs depend on
+    that draw, keep it), and, with ``weights``, it holds that state dict (e.g. the
+    ``actor.pt`` of :func:`~torchrl_diffil.trainers.expert.train_sac_expert`, loaded with
+    ``torch.load(weights_only=True)``); a state dict of another shape raises.
+    """
     act_dim = action_spec.shape[-1]
     net = nn.Sequential(
         MLP(in_features=obs_dim, out_features=2 * act_dim, num_cells=list(hidden), activation_class=nn.ReLU),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
     )
     module = TensorDictModule(net, in_keys=[obs_key], out_keys=["loc", "scale"])
-    return ProbabilisticActor(
+    actor = ProbabilisticActor(
         module, spec=action_spec, in_keys=["loc", "scale"], distribution_class=TanhNormal,
         distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high, "tanh_loc": False},
         default_interaction_type="random", return_log_prob=False,
     )
+    with torch.no_grad():
+        actor(TensorDict({obs_key: torch.zeros(1, obs_dim)}, [1]))
+    if weights is not None:
+        actor.load_state_dict(weights)
+    return actor
 
 
 def make_sac_critic(obs_dim: int, act_dim: int, hidden=SAC_HIDDEN, obs_key="observation") -> ValueOperator:
@@ -44,9 +62,9 @@ def make_sac_loss(actor, critic, *, gamma: float = 0.99, tau: float = 0.005, alp
     """TorchRL ``SACLoss`` (twin Q, auto-tuned entropy) and its EMA target updater.
 
     ``vmap=False`` (default) evaluates the two Q-nets in a loop, ``vmap=True`` with
-    ``torch.vmap``: the same values (tested). For these 256-unit nets on CPU the loop is the
-    faster one (e.g. 70 vs 65 updates/s, interleaved in one run; ``benchmarks/throughput.py``
-    measures both)."""
+    ``torch.vmap``: the same values (tested). For two small 256-unit nets on CPU the loop is
+    the faster one: vmap's batching overhead outweighs what it saves (docs/measurements.md;
+    ``benchmarks/throughput.py`` measures both)."""
     loss = SACLoss(actor_network=actor, qvalue_network=critic, num_qvalue_nets=2, loss_function="l2",
                    delay_actor=False, delay_qvalue=True, alpha_init=alpha_init, target_entropy=target_entropy,
                    deactivate_vmap=not vmap)
@@ -54,19 +72,12 @@ def make_sac_loss(actor, critic, *, gamma: float = 0.99, tau: float = 0.005, alp
     return loss, SoftUpdate(loss, tau=tau)
 
 
-def init_lazy(actor, obs_dim: int, action_spec) -> None:
-    """Run one forward pass so every parameter is materialised (before building optimizers)."""
-    from tensordict import TensorDict
-
-    with torch.no_grad():
-        actor(TensorDict({"observation": torch.zeros(1, obs_dim)}, [1]))
-
-
 class UniformRandomPolicy(nn.Module):
     """Uniform random actions in the box of ``action_spec`` (the paper's random policies).
 
-    Cheaper than letting TorchRL draw from the spec (``Composite.rand`` costs ~0.4 ms per
-    step here, a third of a rendered step): one ``torch.rand`` per call.
+    Cheaper than letting TorchRL draw from the spec (``Composite.rand`` builds a tensordict
+    per draw, a sizeable share of a rendered step, docs/measurements.md): one ``torch.rand``
+    per call.
     """
 
     def __init__(self, action_spec: Bounded):
@@ -84,8 +95,9 @@ class DirectPolicy(TensorDictModuleBase):
 
     Same role as ``TensorDictModule(module, [in_key], [out_key])`` for per-step policies, but
     it writes the action directly: ``TensorDictModule`` wraps every output with
-    ``TensorDict.from_any``, which costs ~0.2 ms per call here (an ``importlib`` lookup),
-    a sixth of a rendered env step.
+    ``TensorDict.from_any``, whose ``importlib`` lookup is a sizeable share of a rendered env
+    step (docs/measurements.md) unless the opt-in fast path of :mod:`torchrl_diffil.runtime`
+    is installed.
     """
 
     def __init__(self, module: nn.Module, in_key="observation", out_key="action"):
@@ -118,8 +130,8 @@ def deterministic_policy(actor: ProbabilisticActor, obs_key="observation") -> Di
     """The mean action of a :func:`make_sac_actor` policy as a plain ``TensorDictModule``.
 
     Same actions as ``actor`` under ``ExplorationType.DETERMINISTIC`` (tested), without
-    building a ``TanhNormal`` per step: ~10x cheaper per call, which matters when an expert
-    generates 50K frames one step at a time.
+    building a ``TanhNormal`` per step, which matters when an expert generates 50K frames one
+    step at a time (docs/measurements.md).
     """
     net = actor.module[0].module  # Sequential(MLP, NormalParamExtractor)
     spec = actor.spec["action"] if "action" in actor.spec.keys() else actor.spec

@@ -1,11 +1,12 @@
 """DIFF-IL objectives: the model losses of paper §4 / Appendix A.1 and the reward of Eq. (A.6)."""
+from .methods import METHOD_NAMES, METHODS, MethodSpec, method_label
 from .diffil import (
+    BUFFER_NAMES,
     diffil_reward,
     DIFFILLoss,
     feature_consistency_loss,
     frame_time_label_loss,
     gradient_penalty,
-    METHODS,
     reconstruction_loss,
     sequence_label_loss,
     time_labels,
@@ -16,7 +17,11 @@ from .diffil import (
 
 __all__ = [
     "DIFFILLoss",
+    "BUFFER_NAMES",
     "METHODS",
+    "METHOD_NAMES",
+    "MethodSpec",
+    "method_label",
     "wasserstein_estimate",
     "wgan_critic_loss",
     "wgan_generator_loss",

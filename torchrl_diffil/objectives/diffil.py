@@ -13,12 +13,12 @@ feature-consistency term of Eq. (A.3)  :func:`feature_consistency_loss`
 ``L_label,s`` (Eq. A.4)                :func:`sequence_label_loss`
 ``L_label,f`` (Eq. A.5)                :func:`frame_time_label_loss`
 time label ``y_t`` (§4.3)              :func:`time_labels`
-reward ``R_t`` (Eq. A.6)               :func:`diffil_reward`
+reward ``R_t`` (Eq. A.6)               :func:`~torchrl_diffil.modules.reward.diffil_reward`
 =====================================  ===========================================
 
 :class:`DIFFILLoss` weighs and combines them (the ``alpha`` mixing of frame and sequence
 terms, Eqs. A.1, A.2, A.7, is :meth:`DIFFILLoss._mix`) and routes gradients so that each
-network is trained only by its own losses (DESIGN §5).
+network is trained only by its own losses (docs/design.md#paper-readings).
 """
 from __future__ import annotations
 
@@ -35,10 +35,12 @@ from torch import nn
 from torchrl.objectives.common import LossModule
 
 from ..modules.networks import concat_sequence_features, DIFFILModels
+from ..modules.reward import diffil_reward
+from .methods import METHODS
 
 __all__ = [
     "DIFFILLoss",
-    "METHODS",
+    "BUFFER_NAMES",
     "wasserstein_estimate",
     "wgan_critic_loss",
     "wgan_generator_loss",
@@ -94,7 +96,7 @@ def gradient_penalty(
     ``x_i = delta_i * z^S_i + (1 - delta_i) * z^T_i`` with ``delta_i ~ U(0, 1)`` drawn per
     sample (Eqs. A.8, A.9). Eq. (A.7) sums the gradients of ``D_f`` and ``D_s`` taken with
     respect to inputs of different sizes; we read it as ``alpha * GP_f + (1 - alpha) * GP_s``
-    of two such standard terms (DESIGN §5), combined by :class:`DIFFILLoss`.
+    of two such standard terms (docs/design.md#paper-readings), combined by :class:`DIFFILLoss`.
 
     ``source`` and ``target`` are treated as constants (detached): the penalty trains only the
     critic. The graph of the gradient is kept (``create_graph=True``) so that the penalty can
@@ -126,7 +128,7 @@ def reconstruction_loss(reconstruction: torch.Tensor, images: torch.Tensor) -> t
     """Reconstruction term of Eq. (A.3), ``||o_t - q^d(z_t)||``, read as a pixel-wise MSE.
 
     Both images are in the encoder's float scale (:meth:`Encoder.preprocess`). The paper's
-    ``||.||_2`` is implemented as the mean of squared errors (DESIGN §5): the usual choice for
+    ``||.||_2`` is implemented as the mean of squared errors (docs/design.md#paper-readings): the usual choice for
     autoencoders and what keeps the scale of ``lambda_recon`` independent of the image size.
     """
     return F.mse_loss(reconstruction, images)
@@ -197,38 +199,11 @@ def time_labels(
     return torch.where(expert, y, torch.zeros_like(y))
 
 
-def diffil_reward(
-    seq_logit: torch.Tensor,
-    frame_logit: torch.Tensor | None = None,
-    eps: float = 1e-12,
-) -> torch.Tensor:
-    """DIFF-IL reward of Eq. (A.6): ``R_t = -log(1 - F_s(z_seq) * F_f(z) + eps)``.
-
-    Args:
-        seq_logit (torch.Tensor): logit of ``F_s(z_seq,t+1)``.
-        frame_logit (torch.Tensor, optional): logit of ``F_f`` on the frame feature; ``None``
-            drops the frame label (the 'W/O F_label,f' and 'Seq. Mapping Only' ablations):
-            ``R_t = -log(1 - F_s + eps)``.
-        eps (float, optional): the appendix's ``1e-12``.
-    """
-    label = torch.sigmoid(seq_logit)
-    if frame_logit is not None:
-        label = label * torch.sigmoid(frame_logit)
-    return -torch.log(1 - label + eps)
-
-
 # -----------------------------------------------------------------------------------------
 # The loss module
 # -----------------------------------------------------------------------------------------
-#: Constructor switches of the paper's ablations (§5.4 "Component Evaluation").
-METHODS: dict[str, dict[str, bool]] = {
-    "diffil": {},
-    "no_seq_wgan": {"use_seq_wgan": False},  # 'W/O WGAN (Seq.)'
-    "no_frame_label": {"use_frame_label": False},  # 'W/O F_label,f'
-    "seq_only": {"sequence_only": True},  # 'Seq. Mapping Only'
-}
-
-_BUFFERS = ("source_expert", "source_random", "target_random", "target_learner")
+#: the four buffers of a model batch (paper Appendix B.1), in the row order of every batch
+BUFFER_NAMES = ("source_expert", "source_random", "target_random", "target_learner")
 
 
 def _frozen_call(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
@@ -260,7 +235,7 @@ class DIFFILLoss(LossModule):
     ``F_f, F_s`` of a :class:`~torchrl_diffil.modules.DIFFILModels` from a batch drawn from
     the four buffers. Source batch = ``B^SE U B^SR``, target batch = ``B^TR U B^TL``.
 
-    Who trains what (DESIGN §5), enforced by the gradient routing:
+    Who trains what (docs/design.md#paper-readings), enforced by the gradient routing:
 
     * ``loss_critic`` (Eq. A.1 with GP) trains only ``D_f``, ``D_s``: it sees detached
       features.
@@ -360,6 +335,16 @@ class DIFFILLoss(LossModule):
         ['loss_consistency', 'loss_critic', 'loss_generator', 'loss_label_frame', 'loss_label_seq', 'loss_reconstruction']
         >>> loss_fn.critic_loss(td)["loss_critic"].requires_grad
         True
+        >>> loss_fn.set_keys(pixels_seq="frames")  # read ("<buffer>", "frames") instead
+        >>> loss_fn.in_keys[0]
+        ('source_expert', 'frames')
+        >>> loss_fn.set_keys(pixels_seq=None)  # back to the default
+        >>> loss_fn.in_keys[0]
+        ('source_expert', 'pixels_seq')
+
+    There is no ``reduction`` argument: every term is a mean over its buffers' samples, and
+    the WGAN terms are differences of means over *different* buffers (source vs target),
+    which have no per-sample value to leave unreduced.
     """
 
     @dataclass
@@ -390,6 +375,7 @@ class DIFFILLoss(LossModule):
         step_count: NestedKey = "step_count"
         episode_length: NestedKey = "episode_length"
 
+    default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     models: DIFFILModels
 
@@ -443,7 +429,7 @@ class DIFFILLoss(LossModule):
         """
         if name not in METHODS:
             raise ValueError(f"Unknown DIFF-IL method {name!r}; choose from {sorted(METHODS)}.")
-        return cls(models, **METHODS[name], **kwargs)
+        return cls(models, **METHODS[name].loss_flags, **kwargs)
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -461,7 +447,7 @@ class DIFFILLoss(LossModule):
     def in_keys(self):
         if self._in_keys is None:
             keys = self.tensor_keys
-            self._in_keys = [unravel_key((getattr(keys, b), keys.pixels_seq)) for b in _BUFFERS]
+            self._in_keys = [unravel_key((getattr(keys, b), keys.pixels_seq)) for b in BUFFER_NAMES]
             if self.use_frame_label:
                 self._in_keys += [
                     unravel_key((keys.source_expert, keys.step_count)),
@@ -512,7 +498,7 @@ class DIFFILLoss(LossModule):
         models = self.models
         expected = (models.seq_len, *models.encoder.image_shape)
         seqs = []
-        for buffer in _BUFFERS:
+        for buffer in BUFFER_NAMES:
             pixels_seq = tensordict.get(unravel_key((getattr(keys, buffer), keys.pixels_seq)))
             if pixels_seq.ndim < 5 or tuple(pixels_seq.shape[-4:]) != expected:
                 raise ValueError(
@@ -608,7 +594,7 @@ class DIFFILLoss(LossModule):
             self.lambda_label_seq_target,
         )
         correct = ((seq_logit.detach() > 0).float() == seq_label).float()
-        for buffer, acc in zip(_BUFFERS, self._split(correct, feats)):
+        for buffer, acc in zip(BUFFER_NAMES, self._split(correct, feats)):
             out[f"acc_seq_{buffer}"] = acc.mean()
 
         # Eq. (A.5): frame time labels on source frames; F_f sees stop-gradient features.
@@ -629,7 +615,7 @@ class DIFFILLoss(LossModule):
                 frame_logit[:n_s], y_source
             )
             prob = torch.sigmoid(frame_logit.detach())
-            for buffer, p in zip(_BUFFERS, self._split(prob, feats)):
+            for buffer, p in zip(BUFFER_NAMES, self._split(prob, feats)):
                 out[f"frame_label_{buffer}"] = p.mean()
         return out
 

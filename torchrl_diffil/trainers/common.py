@@ -1,22 +1,27 @@
-"""Pieces every training loop shares: evaluation, atomic checkpoints, seeding, RNG state."""
+"""Pieces every training loop shares: evaluation, atomic checkpoints, seeding, RNG state.
+
+``atomic_save``, ``safe_load`` and ``td_from_state`` live in the data layer
+(:mod:`torchrl_diffil.data.serialization`, which the buffers and experts use too) and are
+re-exported here.
+"""
 from __future__ import annotations
 
-import os
 import random
-import tempfile
-from pathlib import Path
 
 import numpy as np
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from ..data.serialization import atomic_save, safe_load, td_from_state
 
 __all__ = ["adam", "td_from_state", "evaluate_policy", "atomic_save", "safe_load", "seed_everything", "rng_state", "set_rng_state"]
 
 
 def adam(params, lr: float) -> torch.optim.Adam:
     """Adam with the fused kernel (one kernel per step instead of a Python loop over the
-    parameters; on CPU torch otherwise picks the per-tensor loop, ~15% of a SAC update here).
-    Same update rule; results differ from the loop only by float rounding."""
+    parameters, which torch otherwise picks on CPU and which is a visible share of a small SAC
+    update, docs/measurements.md). Same update rule; results differ from the loop only by float
+    rounding."""
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
@@ -29,47 +34,6 @@ def evaluate_policy(env, policy, episodes: int, max_steps: int) -> list[float]:
             td = env.rollout(max_steps, policy, break_when_any_done=True)
             returns.append(float(td["next", "reward"].sum()))
     return returns
-
-
-def atomic_save(obj, path: str | Path) -> Path:
-    """``torch.save`` to a temp file in the same directory, then rename: a kill mid-write never
-    leaves a corrupt file at ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as err:  # full disk, permissions: name the file we could not write
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise OSError(err.errno, f"could not write checkpoint {path}: {err.strerror or err}") from err
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def safe_load(path: str | Path, map_location="cpu"):
-    """``torch.load(weights_only=True)``; a file that is not one of ours fails with its path named."""
-    try:
-        return torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:  # pickle/zip errors differ across torch versions
-        raise ValueError(f"cannot load {path}: not a valid torchrl_diffil checkpoint ({err})") from err
-
-
-def td_from_state(d: dict):
-    """Rebuild a TensorDict saved as ``td.to_dict()`` (batch = the leading dim of its tensors)."""
-    from tensordict import TensorDict
-
-    first = d
-    while isinstance(first, dict):
-        first = next(iter(first.values()))
-    return TensorDict(d, batch_size=[first.shape[0]])
 
 
 def seed_everything(seed: int) -> None:

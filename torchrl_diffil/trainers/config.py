@@ -12,10 +12,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 
 from ..envs import ALL_SCENARIOS, ENV_SPECS
+from ..objectives.methods import METHOD_NAMES
 
-__all__ = ["ScenarioConfig", "BudgetConfig", "DIFFILRunConfig", "ConfigError", "validate", "METHOD_NAMES"]
+__all__ = ["ScenarioConfig", "BudgetConfig", "DIFFILRunConfig", "ConfigError", "validate", "METHOD_NAMES", "config_from_dict"]
 
-METHOD_NAMES = ("diffil", "no_seq_wgan", "no_frame_label", "seq_only")
 
 
 class ConfigError(ValueError):
@@ -146,3 +146,24 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
     if not (cfg.device == "cpu" or cfg.device.startswith("cuda")):
         _fail("device", cfg.device, "valid: cpu, cuda, cuda:<n>")
     return cfg
+
+
+def config_from_dict(d: dict) -> DIFFILRunConfig:
+    """A run's saved configuration (its ``config.yaml`` or ``metrics.json["config"]``) as a
+    :class:`DIFFILRunConfig`. Keys the schema gained since the run was written take their
+    defaults; a key the schema does not know is refused by name."""
+    def build(cls, values, prefix):
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ConfigError(f"unknown config key(s) {', '.join(prefix + k for k in unknown)}")
+        kwargs = {}
+        for name, value in values.items():
+            if name == "scenario":
+                value = build(ScenarioConfig, value, "scenario.")
+            elif name == "budget":
+                value = build(BudgetConfig, value, "budget.")
+            kwargs[name] = value
+        return cls(**kwargs)
+
+    return build(DIFFILRunConfig, dict(d), "")

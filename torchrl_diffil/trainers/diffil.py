@@ -1,24 +1,30 @@
-"""The DIFF-IL epoch loop (paper Algorithm 1, Appendix B.1).
+"""The DIFF-IL epoch loop (paper Algorithm 1, Appendix B.1): collector → replay buffers → losses.
 
-Per epoch:
+The four buffers are torchrl ``ReplayBuffer`` objects over frame stores
+(:func:`~torchrl_diffil.data.frame_replay_buffer`): the static ``B^SE, B^SR, B^TR`` and the
+learner's FIFO ``B^TL``, which a torchrl ``Collector`` fills. Per epoch
+(:meth:`DIFFILTrainer.train_epoch`):
 
-1. ``N_model`` model steps on batches drawn from the four buffers (``B^SE, B^SR`` source,
-   ``B^TR, B^TL`` target): the WGAN critics every step on features computed without encoder
-   gradients, the encoder / decoders / label nets every ``n = 5`` steps.
+1. ``N_model`` model steps on batches sampled from the four replay buffers (``B^SE, B^SR``
+   source, ``B^TR, B^TL`` target): the WGAN critics every step on features computed without
+   encoder gradients, the encoder / decoders / label nets every ``n = 5`` steps.
 2. ``B^TL`` relabelled once with the current (now frozen) models: every stored frame encoded
    once, rewards ``R_t`` (Eq. A.6) from the per-frame features
-   (:func:`~torchrl_diffil.transforms.relabel_rewards_from_features`; the same numbers as the
-   :class:`~torchrl_diffil.transforms.DIFFILReward` transform, tested).
-3. ``N_RL`` SAC updates (torchrl ``SACLoss``, true target states) on ``B^TL`` batches.
-4. 1,000 new learner transitions collected by a torchrl ``Collector`` into the FIFO ``B^TL``.
-5. Evaluation on the true target reward (never used for training), logging, an atomic
-   checkpoint (models, optimizers, SAC, ``B^TL``, RNG state, epoch, history).
+   (:meth:`~torchrl_diffil.transforms.DIFFILReward.rewards_from_features`; the same numbers
+   as the :class:`~torchrl_diffil.transforms.DIFFILReward` transform on sampled batches, tested).
+3. The run's health diagnostics (:mod:`~torchrl_diffil.trainers.health`).
+4. ``N_RL`` SAC updates (torchrl ``SACLoss``, true target states) on ``B^TL`` batches.
+5. 1,000 new learner transitions collected into ``B^TL``.
+6. Evaluation on the true target reward (never used for training); :meth:`DIFFILTrainer.run`
+   then logs and writes an atomic checkpoint (models, optimizers, SAC, ``B^TL``, RNG state,
+   epoch, history).
 """
 from __future__ import annotations
 
 import json
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
@@ -28,26 +34,61 @@ from torchrl.collectors import Collector
 from tqdm import tqdm
 
 from ..data import FrameBuffer, load_or_build_dataset, transitions_from_rollout
+from ..data.buffer import frame_replay_buffer
 from ..data.datasets import collect_transitions
 from ..envs import ENV_SPECS, make_env
-from ..modules import make_diffil_models
-from ..modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
-from ..objectives import DIFFILLoss
+from ..modules import DIFFILModels, make_diffil_models
+from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
+from ..objectives import BUFFER_NAMES, DIFFILLoss
 from ..transforms import DIFFILReward
 from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
 from .config import DIFFILRunConfig
 from .health import (encoder_gradient_norms, health_flags, health_summary, is_failure, label_means_by_mode,
                      reward_distribution)
 
-__all__ = ["DIFFILTrainer", "NonFiniteError", "BUFFER_NAMES"]
+__all__ = ["DIFFILTrainer", "NonFiniteError", "build_models_and_losses", "load_static_datasets", "run_image_size"]
 
-BUFFER_NAMES = ("source_expert", "source_random", "target_random", "target_learner")
 _MODEL_KEYS = ("pixels_seq", "step_count", "episode_length")
 _SAC_COLUMNS = ("observation", "action", "next_observation", "done", "terminated")
 
 
 class NonFiniteError(FloatingPointError):
     """A loss or reward became NaN/Inf; the message names it and the epoch."""
+
+
+def run_image_size(cfg: DIFFILRunConfig) -> int:
+    """One encoder sees both domains: both are rendered at the larger of their image sizes."""
+    s = cfg.scenario
+    return max(ENV_SPECS[s.source].image_size, ENV_SPECS[s.target].image_size)
+
+
+def load_static_datasets(cfg: DIFFILRunConfig, *, data_dir=None, progress: bool = True) -> dict[str, FrameBuffer]:
+    """``B^SE``, ``B^SR``, ``B^TR`` of a run (paper B.1), built once and cached (``data_dir``
+    defaults to the run's own ``data_dir``)."""
+    s = cfg.scenario
+    ds = dict(size=cfg.budget.dataset_size, image_size=run_image_size(cfg), seed=cfg.seed, progress=progress,
+              data_dir=cfg.data_dir if data_dir is None else data_dir)
+    return {
+        "source_expert": load_or_build_dataset(s.source, "expert", **ds),
+        "source_random": load_or_build_dataset(s.source, "random", **ds),
+        "target_random": load_or_build_dataset(s.target, "random", **ds),
+    }
+
+
+def build_models_and_losses(cfg: DIFFILRunConfig) -> tuple[DIFFILModels, DIFFILLoss, DIFFILReward]:
+    """The networks, the model losses and the reward transform of a run, as its config says
+    (on CPU; the trainer moves them to its device). Shared by the trainer and the analysis
+    that rebuilds a run from its directory."""
+    s = cfg.scenario
+    # channels_last: same numbers (to float rounding, tested), faster CNNs on CPU
+    models = make_diffil_models(run_image_size(cfg), channels_last=cfg.channels_last)
+    loss = DIFFILLoss.from_method(
+        cfg.method, models, lambda_disc=s.lambda_disc, lambda_gen=s.lambda_gen,
+        lambda_recon=s.lambda_recon, lambda_fcon=s.lambda_fcon, lambda_gp=s.lambda_gp, alpha=s.alpha,
+        lambda_label_seq_source=s.lambda_label_seq_source, lambda_label_seq_target=s.lambda_label_seq_target,
+        lambda_label_frame=s.lambda_label_frame, gp_scaled_by_disc=s.gp_scaled_by_disc,
+    )
+    return models, loss, DIFFILReward.from_loss(loss, frame_index=cfg.reward_frame_index)
 
 
 class DIFFILTrainer:
@@ -67,26 +108,13 @@ class DIFFILTrainer:
         s, b = cfg.scenario, cfg.budget
         self.source, self.target = s.source, s.target
         seed_everything(cfg.seed)
-        img_s, img_t = ENV_SPECS[s.source].image_size, ENV_SPECS[s.target].image_size
-        self.image_size = max(img_s, img_t)  # one encoder sees both domains: render both at one size
+        self.image_size = run_image_size(cfg)
         # --- static datasets (paper B.1: B^SE, B^SR, B^TR) -------------------------------------
-        ds = dict(size=b.dataset_size, image_size=self.image_size, data_dir=cfg.data_dir, progress=cfg.progress)
-        self.buffers = {
-            "source_expert": load_or_build_dataset(s.source, "expert", seed=cfg.seed, **ds),
-            "source_random": load_or_build_dataset(s.source, "random", seed=cfg.seed, **ds),
-            "target_random": load_or_build_dataset(s.target, "random", seed=cfg.seed, **ds),
-        }
+        self.buffers = load_static_datasets(cfg, progress=cfg.progress)
         self.buffers["target_learner"] = FrameBuffer(capacity=b.tl_buffer_size)
         # --- models and losses -------------------------------------------------------------------
-        # channels_last: same numbers (to float rounding, tested), ~1.5-2x faster CNNs on CPU.
-        self.models = make_diffil_models(self.image_size, channels_last=cfg.channels_last).to(self.device)
-        self.loss = DIFFILLoss.from_method(
-            cfg.method, self.models, lambda_disc=s.lambda_disc, lambda_gen=s.lambda_gen,
-            lambda_recon=s.lambda_recon, lambda_fcon=s.lambda_fcon, lambda_gp=s.lambda_gp, alpha=s.alpha,
-            lambda_label_seq_source=s.lambda_label_seq_source, lambda_label_seq_target=s.lambda_label_seq_target,
-            lambda_label_frame=s.lambda_label_frame, gp_scaled_by_disc=s.gp_scaled_by_disc,
-        )
-        self.reward = DIFFILReward.from_loss(self.loss, frame_index=cfg.reward_frame_index)
+        self.models, self.loss, self.reward = build_models_and_losses(cfg)
+        self.models.to(self.device)
         self.opt_critic = adam(self.models.critic_parameters(), s.model_lr)
         self.opt_generator = adam(self.models.generator_parameters(), s.model_lr)
         self.opt_frame_label = adam(self.models.frame_label_parameters(), s.model_lr)
@@ -95,7 +123,6 @@ class DIFFILTrainer:
         self.env = make_env(s.target, seed=cfg.seed, episode="learner", image_size=self.image_size)
         self.eval_env = make_env(s.target, from_pixels=False, seed=cfg.seed + 10_000, episode="learner")
         self.actor = make_sac_actor(spec_t.state_dim, self.env.action_spec)
-        init_lazy(self.actor, spec_t.state_dim, self.env.action_spec)
         self.critic = make_sac_critic(spec_t.state_dim, spec_t.action_dim)
         self.sac_loss, self.target_updater = make_sac_loss(self.actor, self.critic, gamma=cfg.gamma, tau=cfg.tau,
                                                                 alpha_init=cfg.sac_alpha_init)
@@ -104,6 +131,14 @@ class DIFFILTrainer:
         self.generator = torch.Generator().manual_seed(cfg.seed)
         # diagnostics draw their own batches: turning them on or off leaves training unchanged
         self.diag_generator = torch.Generator().manual_seed(cfg.seed + 7)
+        # --- replay buffers (torchrl ReplayBuffer over the frame stores) ---------------------------
+        # B^TL as the collector writes it and a user samples it (full rows, reward transform-ready)
+        self.tl_replay = frame_replay_buffer(self.buffers["target_learner"], generator=self.generator)
+        # the model losses' view of the four buffers: only their keys, no per-row frame copies
+        self.model_replay = {name: frame_replay_buffer(self.buffers[name], keys=_MODEL_KEYS, generator=self.generator)
+                             for name in BUFFER_NAMES}
+        self.diag_replay = {name: frame_replay_buffer(self.buffers[name], keys=_MODEL_KEYS, generator=self.diag_generator)
+                            for name in BUFFER_NAMES}
         # --- state -------------------------------------------------------------------------------
         self.epoch = 0
         self.env_steps = 0
@@ -120,9 +155,10 @@ class DIFFILTrainer:
         if n:
             rows = collect_transitions(self.target, None, n, episode="learner", seed=self.cfg.seed + 1,
                                        image_size=self.image_size, progress=self.cfg.progress, desc="B^TL init")
-            self.buffers["target_learner"].extend(rows)
+            self.tl_replay.extend(rows)
 
-    def _collect(self) -> None:
+    def collect(self) -> None:
+        """Collects ``budget.env_steps_per_epoch`` learner transitions into ``B^TL`` (torchrl ``Collector``)."""
         if self._collector is None:
             self.env.set_seed(self.cfg.seed + 1000 + self.epoch)
             # the policy runs where the actor lives: a different policy_device would make the
@@ -135,16 +171,16 @@ class DIFFILTrainer:
                                         auto_register_policy_transforms=False)
             self._collector_iter = iter(self._collector)
         batch = next(self._collector_iter)
-        self.buffers["target_learner"].extend(transitions_from_rollout(batch))
+        self.tl_replay.extend(transitions_from_rollout(batch))
         self.env_steps += batch.numel()
 
     # ------------------------------------------------------------------------------ models
-    def model_batch(self, generator: torch.Generator | None = None) -> TensorDict:
+    def model_batch(self, replay: dict | None = None) -> TensorDict:
+        """``model_batch_size`` samples of each buffer, one sub-tensordict per buffer (the input
+        of :class:`DIFFILLoss`), drawn from ``replay`` (default: the training draws)."""
         n = self.cfg.scenario.model_batch_size
-        generator = self.generator if generator is None else generator
-        return TensorDict({name: self.buffers[name].gather(self.buffers[name].sample_indices(n, generator),
-                                                              keys=_MODEL_KEYS).to(self.device)
-                           for name in BUFFER_NAMES}, batch_size=[])
+        replay = self.model_replay if replay is None else replay
+        return TensorDict({name: replay[name].sample(n).to(self.device) for name in BUFFER_NAMES}, batch_size=[])
 
     def _check_finite(self, losses: TensorDict, where: str) -> bool:
         bad = [k for k, v in losses.items() if k.startswith("loss_") and not torch.isfinite(v).all()]
@@ -204,7 +240,7 @@ class DIFFILTrainer:
         seq, frame = [], []
         with self._autocast():
             for _ in range(n):
-                feats = self.loss.encode(self.model_batch(self.diag_generator))
+                feats = self.loss.encode(self.model_batch(self.diag_replay))
                 seq.append(feats.seq.float())
                 frame.append(feats.frame.float())
         self.models.label_seq.set_batchnorm_statistics(torch.cat(seq))
@@ -219,11 +255,8 @@ class DIFFILTrainer:
         frames = torch.cat([data["pixels"], data["next_pixels"][extra_rows]])
         with self._autocast():
             feats = self.reward.encode_frames(frames.to(self.device)).float()
-        frame_idx = None
-        if self.cfg.reward_frame_index == "current":
-            frame_idx = torch.arange(len(buf))
         rewards = self.reward.rewards_from_features(feats, seq_idx.to(self.device),
-                                                    None if frame_idx is None else frame_idx.to(self.device))
+                                                    current_index=torch.arange(len(buf), device=self.device))
         if not torch.isfinite(rewards).all():
             raise NonFiniteError(f"non-finite DIFF-IL reward at epoch {self.epoch}")
         return rewards
@@ -234,7 +267,7 @@ class DIFFILTrainer:
         the reward uses them: label means in both BatchNorm modes on a fresh model batch, the
         ``B^TL`` reward distribution and its correlation with the stored true reward, and every
         ``health_grad_every`` epochs the gradient each loss term sends into the encoder."""
-        td = self.model_batch(self.diag_generator)
+        td = self.model_batch(self.diag_replay)
         with self._autocast():
             row = label_means_by_mode(self.loss, td, BUFFER_NAMES)
             k, number = self.cfg.health_grad_every, self.epoch + 1
@@ -250,9 +283,9 @@ class DIFFILTrainer:
         data = buf.data
         logs: dict[str, list] = {}
         for _ in range(self.cfg.scenario.rl_train_num):
+            # SAC reads only the state-side columns of B^TL, by index: sampling whole rows from
+            # tl_replay would also gather their frame sequences (docs/measurements.md)
             idx = buf.sample_indices(self.cfg.rl_batch_size, self.generator)
-            # index only the state-side columns: gathering whole rows would copy their frames
-            # too (1.7 ms of the ~17 ms update, measured)
             obs, act, next_obs, done, term = (data.get(k)[idx] for k in _SAC_COLUMNS)
             batch = TensorDict({
                 "observation": obs, "action": act,
@@ -260,8 +293,8 @@ class DIFFILTrainer:
                          "done": done, "terminated": term},
             }, batch_size=[idx.shape[0]])
             if self.device.type != "cpu":
-                # on CPU the batch stays device-less: SACLoss runs ~1.6 ms (10%) slower per
-                # update on a tensordict that carries a device (per-entry device checks)
+                # on CPU the batch stays device-less: SACLoss is slower on a tensordict that
+                # carries a device (per-entry device checks; docs/measurements.md)
                 batch = batch.to(self.device)
             out = self.sac_loss(batch)
             if not self._check_finite(out, "SAC loss"):
@@ -290,56 +323,87 @@ class DIFFILTrainer:
         parts.append("health: " + row["health/verdict"])
         return " | ".join(parts)
 
+    def train_epoch(self) -> dict:
+        """One epoch of Algorithm 1 (module docstring, steps 1-5 without the checkpoint).
+
+        Returns the epoch's metrics row: losses and diagnostics, evaluation when due, the
+        health flags and verdict, and the wall time of each phase (``time/<phase>_s`` for
+        model, relabel, health, rl, collect, eval; ``time/epoch_s`` their sum).
+        """
+        cfg, b = self.cfg, self.cfg.budget
+        times: dict[str, float] = {}
+
+        @contextmanager
+        def phase(name: str):
+            t = time.perf_counter()
+            yield
+            times[name] = time.perf_counter() - t
+
+        with phase("model"):
+            torch.set_num_threads(cfg.threads_model)
+            row = self.model_phase()
+        with phase("relabel"):
+            if cfg.reward_batchnorm == "recalibrated":
+                self.recalibrate_label_batchnorm()
+            rewards = self.relabel_target_learner()
+        with phase("health"):
+            row.update(self.health(rewards))
+        with phase("rl"):
+            torch.set_num_threads(cfg.threads_rl)
+            row.update(self.rl_phase(rewards))
+        with phase("collect"):
+            self.collect()
+        self.epoch += 1
+        row.update({"epoch": self.epoch, "env_steps": self.env_steps})
+        with phase("eval"):
+            row.update(self.evaluate())
+        flags = health_flags(row, self.history)
+        row["health/flags"] = flags
+        row["health/failed"] = float(any(is_failure(f) for f in flags))
+        row["health/verdict"] = "; ".join(flags) if flags else "healthy"
+        row.update({f"time/{name}_s": t for name, t in times.items()})
+        row["time/epoch_s"] = sum(times.values())
+        return row
+
+    def evaluate(self) -> dict:
+        """Evaluation due at this epoch, on the true target reward (never used in training):
+        ``budget.eval_episodes`` every ``budget.eval_every`` epochs (the running last-10 mean of
+        the paper) and ``budget.final_eval_episodes`` every ``budget.final_eval_every`` epochs
+        and at the last one."""
+        b = self.cfg.budget
+        H = ENV_SPECS[self.target].expert_episode_length
+        out = {}
+        last = self.epoch == b.epochs
+        if self.epoch % b.eval_every == 0 or last:
+            rets = evaluate_policy(self.eval_env, self.actor, b.eval_episodes, H)
+            self.eval_returns.extend(rets)
+            out["eval/return"] = sum(rets) / len(rets)
+            out["eval/return_per_step"] = out["eval/return"] / H
+            out["eval/last10_mean"] = sum(self.eval_returns[-10:]) / len(self.eval_returns[-10:])
+        if self.epoch % b.final_eval_every == 0 or last:
+            rets = evaluate_policy(self.eval_env, self.actor, b.final_eval_episodes, H)
+            out["eval/final_mean"] = sum(rets) / len(rets)
+            out["eval/final_std"] = float(torch.tensor(rets).std()) if len(rets) > 1 else 0.0
+            self.final_eval = {"epoch": self.epoch, "returns": rets, "mean": out["eval/final_mean"]}
+        return out
+
     def run(self) -> dict:
+        """Runs (or resumes, with ``resume=true``) until ``budget.epochs``; checkpoints every epoch."""
         cfg, b = self.cfg, self.cfg.budget
         ckpt = self.run_dir / "checkpoint.pt"
         if cfg.resume and ckpt.exists():
             self.load_checkpoint(ckpt)
         elif len(self.buffers["target_learner"]) == 0:
             self._fill_initial_tl()
-        H = ENV_SPECS[self.target].expert_episode_length
         bar = tqdm(total=b.epochs, initial=self.epoch, disable=not cfg.progress, desc=f"DIFF-IL {cfg.scenario.id}")
         t0 = time.time() - self.wall
         while self.epoch < b.epochs:
-            te = time.time()
-            torch.set_num_threads(cfg.threads_model)
-            row = self.model_phase()
-            t_model = time.time() - te
-            if cfg.reward_batchnorm == "recalibrated":
-                self.recalibrate_label_batchnorm()
-            rewards = self.relabel_target_learner()
-            row.update(self.health(rewards))
-            torch.set_num_threads(cfg.threads_rl)
-            t1 = time.time()
-            row.update(self.rl_phase(rewards))
-            t_rl = time.time() - t1
-            t1 = time.time()
-            self._collect()
-            t_collect = time.time() - t1
-            self.epoch += 1
-            row.update({"epoch": self.epoch, "env_steps": self.env_steps,
-                        "time/model_s": t_model, "time/rl_s": t_rl, "time/collect_s": t_collect})
-            if self.epoch % b.eval_every == 0 or self.epoch == b.epochs:
-                rets = evaluate_policy(self.eval_env, self.actor, b.eval_episodes, H)
-                self.eval_returns.extend(rets)
-                row["eval/return"] = sum(rets) / len(rets)
-                row["eval/return_per_step"] = row["eval/return"] / H
-                row["eval/last10_mean"] = sum(self.eval_returns[-10:]) / len(self.eval_returns[-10:])
-            if self.epoch % b.final_eval_every == 0 or self.epoch == b.epochs:
-                rets = evaluate_policy(self.eval_env, self.actor, b.final_eval_episodes, H)
-                row["eval/final_mean"] = sum(rets) / len(rets)
-                row["eval/final_std"] = float(torch.tensor(rets).std()) if len(rets) > 1 else 0.0
-                self.final_eval = {"epoch": self.epoch, "returns": rets, "mean": row["eval/final_mean"]}
-            flags = health_flags(row, self.history)
-            row["health/flags"] = flags
-            row["health/failed"] = float(any(is_failure(f) for f in flags))
-            row["health/verdict"] = "; ".join(flags) if flags else "healthy"
+            row = self.train_epoch()
             line = self._progress_line(row)
             bar.set_postfix_str(line)
             tqdm.write(line)
             self.wall = time.time() - t0
             row["time/wall_s"] = self.wall
-            row["time/epoch_s"] = time.time() - te
             self.history.append(row)
             if self.logger is not None:
                 for k, v in row.items():
@@ -349,9 +413,14 @@ class DIFFILTrainer:
             self.write_metrics()
             bar.update(1)
         bar.close()
+        self.close()
+        return self.write_metrics()
+
+    def close(self) -> None:
+        """Stops the collector (its env stays usable)."""
         if self._collector is not None:
             self._collector.shutdown()
-        return self.write_metrics()
+            self._collector = None
 
     # ------------------------------------------------------------------------------ state
     def state_dict(self) -> dict:

@@ -14,9 +14,12 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from tqdm import tqdm
 
+from ..data.experts import load_expert_actor  # noqa: F401  (re-exported: it loads what train_sac_expert writes)
+from ..data.serialization import atomic_save, safe_load, td_from_state
 from ..envs import ENV_SPECS, check_env_id, make_env
-from ..modules.sac import init_lazy, make_sac_actor, make_sac_critic, make_sac_loss
-from .common import adam, td_from_state, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
+from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
+from .common import adam, evaluate_policy, rng_state, seed_everything, set_rng_state
+from .config import ConfigError
 
 __all__ = ["ExpertConfig", "train_sac_expert", "load_expert_actor"]
 
@@ -39,17 +42,19 @@ class ExpertConfig:
     out_dir: str = "runs/expert"
 
     def __post_init__(self):
-        self.env_id = check_env_id(self.env_id)
+        try:
+            self.env_id = check_env_id(self.env_id)
+        except (KeyError, ValueError) as err:
+            raise ConfigError(f"config key 'env' = {self.env_id!r}: {err}") from err
         for k in ("total_steps", "steps_per_batch", "batch_size", "buffer_size", "eval_every", "eval_episodes"):
             if getattr(self, k) <= 0:
-                raise ValueError(f"expert config: {k} must be positive, got {getattr(self, k)}")
+                raise ConfigError(f"config key {k!r} = {getattr(self, k)!r}: must be positive")
 
 
 def _build(cfg: ExpertConfig):
     env = make_env(cfg.env_id, from_pixels=False, seed=cfg.seed, episode="expert")
     spec = ENV_SPECS[cfg.env_id]
     actor = make_sac_actor(spec.state_dim, env.action_spec)
-    init_lazy(actor, spec.state_dim, env.action_spec)
     critic = make_sac_critic(spec.state_dim, spec.action_dim)
     loss, target_updater = make_sac_loss(actor, critic, gamma=cfg.gamma, tau=cfg.tau)
     optim = adam(loss.parameters(), cfg.lr)
@@ -125,13 +130,3 @@ def train_sac_expert(cfg: ExpertConfig, logger=None, resume: bool = True, progre
     (out / "training.json").write_text(json.dumps(summary, indent=2))
     return summary
 
-
-def load_expert_actor(env_id: str, path: str | Path):
-    """Rebuild the SAC actor of ``env_id`` and load weights saved by :func:`train_sac_expert`."""
-    env_id = check_env_id(env_id)
-    spec = ENV_SPECS[env_id]
-    env = make_env(env_id, from_pixels=False)
-    actor = make_sac_actor(spec.state_dim, env.action_spec)
-    init_lazy(actor, spec.state_dim, env.action_spec)
-    actor.load_state_dict(safe_load(path))
-    return actor

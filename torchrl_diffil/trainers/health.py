@@ -26,6 +26,7 @@ __all__ = [
     "encoder_gradient_norms",
     "health_flags",
     "health_summary",
+    "is_failure",
     "FAILURES",
     "REWARD_NEAR_ZERO",
     "MODE_GAP_LIMIT",
@@ -43,16 +44,17 @@ SATURATED_SHARE = 0.9
 MODE_GAP_LIMIT = 0.25
 #: mean (||grad D|| - 1)^2 above this: the critic is far from 1-Lipschitz
 GP_LIMIT = 1.0
-#: a critic estimate above this that also grew CRITIC_GROWTH-fold in CRITIC_WINDOW epochs is diverging
+#: a critic estimate (or GP) above this that also grew CRITIC_GROWTH-fold in CRITIC_WINDOW epochs is diverging
 CRITIC_LARGE = 50.0
 CRITIC_GROWTH = 3.0
 CRITIC_WINDOW = 10
 #: a correlation with the true reward below this is flagged (a warning, not a failure)
 CORRELATION_MIN = 0.05
 
-#: flag prefixes that mean the run is unhealthy (the rest are warnings)
-FAILURES = ("critic diverging", "critic unconstrained", "reward saturated", "reward constant",
-            "label modes disagree")
+#: flag prefixes that mean the run is unhealthy. The rest are warnings: a gradient penalty held
+#: above GP_LIMIT (a critic steeper than 1-Lipschitz, as Eq. A.1's placement with a large
+#: lambda_disc allows) is reported but is a failure only once it keeps growing ("critic diverging")
+FAILURES = ("critic diverging", "reward saturated", "reward constant", "label modes disagree")
 
 
 def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None, eps: float) -> dict:
@@ -162,21 +164,23 @@ def encoder_gradient_norms(loss, tensordict) -> dict:
 def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     """Named problems of one epoch's diagnostics (``row``) given the epochs before it.
 
-    Failures (see :data:`FAILURES`): a critic estimate that is large and grew fast ("critic
-    diverging"), a gradient penalty far above its target ("critic unconstrained"), most
+    Failures (see :data:`FAILURES`): a critic estimate or gradient penalty that is large and
+    grew fast ("critic diverging"), most
     ``B^TL`` rewards at one end of their range ("reward saturated ..."), a constant reward,
     label nets that read differently in the reward's and the losses' BatchNorm mode ("label
-    modes disagree"). Warning: a reward uncorrelated with the true reward.
+    modes disagree"). Warnings: a gradient penalty far above its target ("critic
+    unconstrained"), a reward uncorrelated with the true reward.
     """
     flags = []
-    for name in ("frame", "seq"):
-        w = row.get(f"model/wasserstein_{name}")
-        if w is None:
+    for key, name in (("model/wasserstein_frame", "frame W"), ("model/wasserstein_seq", "seq W"),
+                      ("model/gradient_penalty", "GP")):
+        v = row.get(key)
+        if v is None:
             continue
-        past = [h.get(f"model/wasserstein_{name}") for h in history[-CRITIC_WINDOW:]]
+        past = [h.get(key) for h in history[-CRITIC_WINDOW:]]
         past = [abs(p) for p in past if p is not None]
-        if len(past) >= CRITIC_WINDOW and abs(w) > CRITIC_LARGE and abs(w) > CRITIC_GROWTH * max(past[0], 1e-8):
-            flags.append(f"critic diverging ({name} W {past[0]:.3g} -> {w:.3g} in {CRITIC_WINDOW} epochs)")
+        if len(past) >= CRITIC_WINDOW and abs(v) > CRITIC_LARGE and abs(v) > CRITIC_GROWTH * max(past[0], 1e-8):
+            flags.append(f"critic diverging ({name} {past[0]:.3g} -> {v:.3g} in {CRITIC_WINDOW} epochs)")
     gp = row.get("model/gradient_penalty")
     if gp is not None and gp > GP_LIMIT:
         flags.append(f"critic unconstrained (GP {gp:.3g})")

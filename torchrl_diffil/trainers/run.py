@@ -1,12 +1,28 @@
-"""Glue from a validated config to a finished run: output checks, logger, trainer, report."""
+"""Glue from a config to a finished run (output checks, logger, trainer), and how the recipes
+report a user's mistake.
+
+A user's mistake (a bad value, an unknown key, a value of the wrong type, an unknown
+scenario or budget) is one line on stderr and exit code 2, with no traceback: our
+:class:`~torchrl_diffil.trainers.config.ConfigError`, and hydra's own composition and
+validation errors (:func:`user_error_message` turns each into one line). Anything else is a
+real fault and keeps its traceback. ``HYDRA_FULL_ERROR=1`` shows the full traceback of both.
+"""
 from __future__ import annotations
 
 import os
+import sys
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from .config import ConfigError, DIFFILRunConfig, validate
 
-__all__ = ["run_diffil", "make_logger", "check_writable"]
+__all__ = ["run_diffil", "make_logger", "check_writable", "user_error_message", "exit_on_user_error",
+           "run_hydra_main", "USER_ERROR_EXIT_CODE"]
+
+#: the exit code of a user's mistake (as ``argparse`` uses for bad arguments)
+USER_ERROR_EXIT_CODE = 2
 
 
 def check_writable(path: Path) -> None:
@@ -17,7 +33,8 @@ def check_writable(path: Path) -> None:
         probe.write_bytes(b"x" * 1024)
         probe.unlink()
     except OSError as err:
-        raise OSError(f"output directory {path} is not writable: {err}") from err
+        raise ConfigError(f"config key 'out_dir' = {str(path)!r}: output directory {path} is not writable: "
+                          f"{err}") from err
 
 
 def make_logger(kind: str, run_dir: Path, name: str):
@@ -35,9 +52,12 @@ def make_logger(kind: str, run_dir: Path, name: str):
 
 
 def run_diffil(cfg: DIFFILRunConfig) -> dict:
-    """Run DIFF-IL as configured; returns the metrics summary (also in ``metrics.json``)."""
-    import torchrl_diffil  # noqa: F401  (MUJOCO_GL)
+    """Run DIFF-IL as configured; returns the metrics summary (also in ``metrics.json``).
 
+    Raises :class:`ConfigError` (nothing written, no dataset built) for an invalid config, an
+    ``out_dir`` that already holds a run (without ``resume=true``) or cannot be written, and
+    ``device=cuda`` without CUDA.
+    """
     validate(cfg)
     run_dir = Path(cfg.out_dir)
     if (run_dir / "checkpoint.pt").exists() and not cfg.resume:
@@ -45,38 +65,140 @@ def run_diffil(cfg: DIFFILRunConfig) -> dict:
             f"{run_dir} already holds a run (checkpoint.pt); pass resume=true to continue it, "
             f"or choose another out_dir: nothing was overwritten"
         )
-    check_writable(run_dir)
-    import yaml
-    from dataclasses import asdict
-
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
     if cfg.device.startswith("cuda"):
         import torch
 
         if not torch.cuda.is_available():
             raise ConfigError(f"config key 'device' = {cfg.device!r}: CUDA is not available on this machine")
-    from ..analysis.curves import plot_learning_curve
-    from ..data.experts import expert_info
-    from ..envs import PAPER_RESULTS
+    check_writable(run_dir)
+    import yaml
+    from dataclasses import asdict
+
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
     from .diffil import DIFFILTrainer
 
     logger = make_logger(cfg.logger, run_dir, f"{cfg.scenario.id}_{cfg.method}_s{cfg.seed}")
     trainer = DIFFILTrainer(cfg, run_dir, logger=logger)
     metrics = trainer.run()
-    refs = {}
-    paper = PAPER_RESULTS.get(cfg.scenario.id, {}).get("diffil")
-    if paper:
-        refs["paper DIFF-IL"] = paper[0]
-    try:
-        refs["target expert (shipped)"] = expert_info(cfg.scenario.target)["expert_return_mean"]
-    except FileNotFoundError:
-        pass
-    png = plot_learning_curve(metrics, run_dir / "learning_curve.png", refs)
     last = metrics["final_return_last10_mean"]
     print(f"\nDIFF-IL {cfg.scenario.id} ({cfg.method}, seed {cfg.seed}): {metrics['epochs_done']} epochs, "
           f"{metrics['env_steps']} learner env steps, {metrics['wall_time_s']:.0f} s")
     print(f"  evaluation returns: {[round(r, 1) for r in metrics['eval_returns']]}")
-    print(f"  mean of the last 10 evaluation episodes: {last:.1f}" + (f" (paper: {paper[0]})" if paper else ""))
+    if last is not None:
+        print(f"  mean of the last 10 evaluation episodes: {last:.1f}")
     print(f"  metrics: {run_dir / 'metrics.json'}\n  checkpoint: {run_dir / 'checkpoint.pt'}\n"
-          f"  learning curve: {png}\n  logs: {run_dir / 'logs'}")
+          f"  logs: {run_dir / 'logs'}")
     return metrics
+
+
+# -------------------------------------------------------------------------------------------
+# A user's mistake: one line, exit 2
+# -------------------------------------------------------------------------------------------
+#: the user's own ``HYDRA_FULL_ERROR`` while :func:`run_hydra_main` overrides the variable
+_user_full_error: bool | None = None
+
+
+def _full_error_requested() -> bool:
+    if _user_full_error is not None:
+        return _user_full_error
+    return os.environ.get("HYDRA_FULL_ERROR") == "1"
+
+
+def _one_line(text: str) -> str:
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
+def user_error_message(err: BaseException) -> str | None:
+    """One line describing a user's configuration mistake, or ``None`` when ``err`` is not one.
+
+    A user's mistake is a :class:`ConfigError`, a hydra composition error (an unknown key, a
+    value that does not convert, an unknown config group option, an override that does not
+    parse) or an omegaconf validation error.
+    """
+    from hydra.errors import CompactHydraException, MissingConfigException, OverrideParseException
+    from omegaconf.errors import OmegaConfBaseException
+
+    if isinstance(err, ConfigError):
+        return _one_line(err)
+    if isinstance(err, MissingConfigException):
+        # "In 'diffil': Could not find 'scenario/nope'" + the options of the group
+        head = str(err).strip().splitlines()[0].strip()
+        options = getattr(err, "options", None)
+        return f"{head}; valid: {', '.join(options)}" if options else head
+    if isinstance(err, OverrideParseException):
+        return f"cannot parse the override {err.override!r}: {str(err).strip().splitlines()[0].strip()}"
+    if isinstance(err, CompactHydraException):
+        # hydra's "+key=value" hint does not apply: the schema refuses new keys
+        lines = [line.strip() for line in str(err).splitlines()
+                 if line.strip() and not line.strip().startswith(("To append to your config use", "See https://"))]
+        msg = " ".join(lines).rstrip(".")
+        cause = err.__cause__
+        if isinstance(cause, OmegaConfBaseException):
+            msg += f": {str(cause).strip().splitlines()[0].strip()}"
+        return msg
+    if isinstance(err, OmegaConfBaseException):
+        msg = str(err).strip().splitlines()[0].strip()
+        key = getattr(err, "full_key", None)
+        return f"config key {key!r}: {msg}" if key else msg
+    return None
+
+
+@contextmanager
+def exit_on_user_error() -> Iterator[None]:
+    """Inside a hydra task function: a user's mistake raised in the block is printed as one
+    line (``error: ...``) on stderr and the process exits with code 2; other exceptions pass.
+    With ``HYDRA_FULL_ERROR=1`` nothing is caught."""
+    try:
+        yield
+    except Exception as err:
+        msg = None if _full_error_requested() else user_error_message(err)
+        if msg is None:
+            raise
+        print(f"error: {msg}", file=sys.stderr)
+        raise SystemExit(USER_ERROR_EXIT_CODE) from None
+
+
+def _print_fault(err: BaseException, task_function: Callable | None) -> None:
+    """The traceback of a real fault from the task function down (hydra's frames above it left
+    out, as hydra itself prints it), and how to see all of it."""
+    tb = err.__traceback__
+    code = getattr(getattr(task_function, "__wrapped__", task_function), "__code__", None)
+    start = tb
+    while start is not None and start.tb_frame.f_code is not code:
+        start = start.tb_next
+    traceback.print_exception(type(err), err, start if start is not None else tb)
+    sys.stderr.write("\nSet the environment variable HYDRA_FULL_ERROR=1 for a complete stack trace.\n")
+
+
+def run_hydra_main(main: Callable[[], object], task_function: Callable | None = None) -> None:
+    """Call a ``@hydra.main`` entry point so that hydra's composition errors (an unknown key, a
+    wrong type, an unknown ``scenario=``) are one line and exit code 2, like our own
+    :class:`ConfigError` (see :func:`exit_on_user_error` for the task function's part).
+
+    Hydra prints its errors itself unless ``HYDRA_FULL_ERROR=1``; that variable is set while
+    ``main`` runs so that they reach this function, which then prints a user's mistake as one
+    line and a real fault with its traceback (from ``task_function`` down) and exits 1. When
+    the user set ``HYDRA_FULL_ERROR=1``, everything is re-raised with its full traceback.
+    """
+    global _user_full_error
+    user_full = _full_error_requested()
+    previous = os.environ.get("HYDRA_FULL_ERROR")
+    _user_full_error = user_full
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        main()
+    except Exception as err:
+        if user_full:
+            raise
+        msg = user_error_message(err)
+        if msg is not None:
+            print(f"error: {msg}", file=sys.stderr)
+            raise SystemExit(USER_ERROR_EXIT_CODE) from None
+        _print_fault(err, task_function)
+        raise SystemExit(1) from None
+    finally:
+        _user_full_error = None
+        if previous is None:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = previous

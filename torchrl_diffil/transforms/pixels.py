@@ -1,17 +1,19 @@
 """Pixel transforms: fast headless MuJoCo rendering and 4-frame sequences.
 
-Measured on this machine (2 cores, Mesa llvmpipe through EGL): dm_control's default
-``physics.render`` costs 20-34 ms per frame, mostly the shadow map it draws every frame; a
-persistent ``mujoco.Renderer`` with shadows, reflections and skybox off costs 1-3 ms
-(``../shared/DESIGN.md`` section 6, ``benchmarks/render_benchmark.py``).
+Why a transform of our own: with software rendering (Mesa llvmpipe through EGL) dm_control's
+default ``physics.render`` spends most of a frame on the shadow map it redraws every frame;
+a persistent ``mujoco.Renderer`` with shadows, reflections and skybox off is far cheaper per
+frame (docs/measurements.md, ``benchmarks/render_benchmark.py``; the rendering choices are
+in docs/design.md, environments).
+
+Headless rendering needs ``MUJOCO_GL`` (e.g. ``egl``) set before ``mujoco`` is first
+imported; this module does not set it (see :mod:`torchrl_diffil.runtime`).
 """
 from __future__ import annotations
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede `import mujoco`
-
-import mujoco  # noqa: E402
+import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -84,7 +86,16 @@ class MujocoRender(Transform):
         size = self.image_size
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
         model.vis.global_.offheight = max(model.vis.global_.offheight, size)
-        renderer = mujoco.Renderer(model, height=size, width=size)
+        try:
+            renderer = mujoco.Renderer(model, height=size, width=size)
+        except Exception as err:  # no GL context: mostly a headless machine without MUJOCO_GL
+            if "MUJOCO_GL" in os.environ:
+                raise
+            raise RuntimeError(
+                f"MujocoRender could not create an OpenGL context ({err}). On a headless machine set "
+                "MUJOCO_GL=egl (or osmesa) before mujoco is imported, or call "
+                "torchrl_diffil.runtime.use_recipe_defaults() first thing in your script."
+            ) from err
         for flag, on in self.flags.items():
             renderer.scene.flags[flag] = on
         self._camera = backend.camera.make(model)
@@ -145,7 +156,8 @@ class MujocoRender(Transform):
 
 def frame_sequence_transforms(in_key="pixels", out_key="pixels_seq", n: int = SEQ_LEN) -> list:
     """The transforms of :func:`frame_sequence` as a list, to append to an existing ``Compose``
-    (one level of nesting less: ~5-10% of a rendered cs step, measured)."""
+    (one level of nesting less saves TorchRL bookkeeping on every rendered step,
+    docs/measurements.md)."""
     return [
         UnsqueezeTransform(-4, in_keys=[in_key], out_keys=[out_key]),
         CatFrames(N=n, dim=-4, in_keys=[out_key], out_keys=[out_key], padding="same"),

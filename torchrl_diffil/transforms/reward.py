@@ -3,7 +3,7 @@
 ``R_t = -log(1 - F_s(z_seq,t+1) * F_f(z_t+1) + 1e-12)`` where ``z_seq,t+1`` encodes the frame
 sequence ending at ``o_t+1`` and ``z_t+1`` the frame ``o_t+1`` (our default: the main text
 puts both at ``t+1``; the appendix writes ``F_f(z_t)``, available as ``frame_index="current"``,
-DESIGN §5).
+docs/design.md#paper-readings).
 
 Two paths compute the same numbers:
 
@@ -27,7 +27,7 @@ from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
 from ..modules.networks import concat_sequence_features, DIFFILModels, Encoder, LabelNet
-from ..objectives.diffil import diffil_reward
+from ..modules.reward import diffil_reward
 
 __all__ = ["DIFFILReward", "relabel_rewards_from_features"]
 
@@ -117,7 +117,7 @@ class DIFFILReward(Transform):
     and writes ``("next", "reward")``.
 
     As an env transform the reward is fixed at collection time and goes stale as the models
-    train (DESIGN §1), and batched envs with worker processes (``ParallelEnv``) hold copies of
+    train (docs/design.md#data-flow), and batched envs with worker processes (``ParallelEnv``) hold copies of
     the networks: label stored transitions when they are sampled, or relabel the buffer with
     :func:`relabel_rewards_from_features`.
 
@@ -211,9 +211,22 @@ class DIFFILReward(Transform):
         self,
         frame_features: torch.Tensor,
         seq_index: torch.Tensor,
-        frame_index: torch.Tensor | None = None,
+        current_index: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """:func:`relabel_rewards_from_features` with this transform's networks and options."""
+        """:func:`relabel_rewards_from_features` with this transform's networks and options:
+        the one place that decides which frame ``F_f`` sees.
+
+        Args:
+            frame_features (torch.Tensor): ``[M, D]`` features of stored frames.
+            seq_index (torch.Tensor): ``[N, L]`` indices of the frames of ``o_seq,t+1``.
+            current_index (torch.Tensor, optional): ``[N]`` index of ``o_t``; needed only when
+                ``frame_index="current"`` (with ``"next"``, ``F_f`` sees ``seq_index[:, -1]``).
+        """
+        frame_index = None
+        if self.label_frame is not None and self.frame_index == "current":
+            if current_index is None:
+                raise ValueError("frame_index='current' needs current_index, the index of o_t of each row.")
+            frame_index = current_index
         return relabel_rewards_from_features(
             frame_features,
             seq_index,

@@ -1,0 +1,64 @@
+"""The frame buffers inside torchrl's ReplayBuffer: storage, writer, sampler, reward transform."""
+import torch
+from torchrl.data import ReplayBuffer
+
+from test_data import _rows
+from torchrl_diffil.data.buffer import FrameBuffer, FrameStorage, frame_replay_buffer
+from torchrl_diffil.envs import make_env
+from torchrl_diffil.modules import make_diffil_models
+from torchrl_diffil.transforms import DIFFILReward
+
+
+def test_replay_buffer_writes_fifo_and_samples_what_the_frame_buffer_gathers():
+    buf = FrameBuffer(capacity=8)
+    rb = frame_replay_buffer(buf, batch_size=5, generator=torch.Generator().manual_seed(3))
+    assert isinstance(rb, ReplayBuffer) and isinstance(rb.storage, FrameStorage)
+    assert rb.extend(_rows([6])).tolist() == [0, 1, 2, 3, 4, 5]
+    assert rb.extend(_rows([4])).tolist() == [6, 7, 0, 1]  # FIFO: the two oldest rows replaced
+    assert len(rb) == 8 and buf.oldest == 2
+    batch = rb.sample()
+    expected = buf.gather(buf.sample_indices(5, torch.Generator().manual_seed(3)))
+    assert set(batch.keys(True, True)) == set(expected.keys(True, True))
+    for key in expected.keys(True, True):
+        assert torch.equal(batch[key], expected[key]), key
+
+
+def test_a_keys_view_gathers_only_those_keys():
+    buf = FrameBuffer(data=_rows([5, 7]))
+    keys = ("pixels_seq", "step_count", "episode_length")
+    rb = frame_replay_buffer(buf, keys=keys, generator=torch.Generator().manual_seed(0))
+    batch = rb.sample(6)
+    assert set(batch.keys()) == set(keys)
+    full = buf.gather(buf.sample_indices(6, torch.Generator().manual_seed(0)))
+    assert torch.equal(batch["pixels_seq"], full["pixels_seq"])
+
+
+def test_diffil_reward_as_the_buffer_transform_matches_the_bulk_relabel():
+    env = make_env("pend", seed=0, episode=9)
+    buf = FrameBuffer(capacity=30)
+    models = make_diffil_models(32).eval()
+    reward = DIFFILReward(models)
+    rb = frame_replay_buffer(buf, generator=torch.Generator().manual_seed(1), transform=reward)
+    from torchrl_diffil.data import transitions_from_rollout
+
+    rb.extend(transitions_from_rollout(env.rollout(40, break_when_any_done=False)))  # wraps
+    seq_idx, extra = buf.next_sequence_index()
+    frames = torch.cat([buf.data["pixels"], buf.data["next_pixels"][extra]])
+    bulk = reward.rewards_from_features(reward.encode_frames(frames), seq_idx)
+    idx = buf.sample_indices(16, torch.Generator().manual_seed(1))
+    sampled = rb.sample(16)["next", "reward"]
+    torch.testing.assert_close(sampled, bulk[idx], rtol=1e-4, atol=1e-5)
+
+
+def test_replay_buffer_state_round_trip_resumes_the_same_draws():
+    g = torch.Generator().manual_seed(5)
+    rb = frame_replay_buffer(FrameBuffer(capacity=20), batch_size=4, generator=g)
+    rb.extend(_rows([6, 9]))
+    rb.sample()
+    state = {"storage": rb.storage.state_dict(), "sampler": rb.sampler.state_dict()}
+    nxt = rb.sample()
+    other = frame_replay_buffer(FrameBuffer(capacity=20), batch_size=4, generator=torch.Generator())
+    other.storage.load_state_dict(state["storage"])
+    other.sampler.load_state_dict(state["sampler"])
+    again = other.sample()
+    assert torch.equal(again["pixels_seq"], nxt["pixels_seq"])

@@ -1,0 +1,59 @@
+"""Names and helpers shared by the reports and the figures: one home for each.
+
+* :func:`scenario_title` — ``"cs-to-pend"`` -> ``"CS-to-Pend"`` (the envs' display names);
+* :func:`method_label` — a method's label, from the registry
+  (:data:`torchrl_diffil.objectives.METHODS`) for ours, :data:`PAPER_BASELINE_LABELS` for
+  the paper's other methods;
+* :data:`BUFFER_LABELS` / :data:`BUFFER_COLORS` — the four buffers, keyed by
+  :data:`torchrl_diffil.objectives.BUFFER_NAMES` (in that order);
+* :func:`json_safe` — NaN/inf to ``None`` and numpy scalars to Python, for the JSON files.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..envs import ALL_SCENARIOS, ENV_SPECS
+from ..objectives import BUFFER_NAMES, METHODS
+from ..objectives import method_label as _registry_label
+
+__all__ = ["scenario_title", "method_label", "PAPER_BASELINE_LABELS", "BUFFER_LABELS", "BUFFER_COLORS",
+           "json_safe"]
+
+#: the paper's Table 1 methods that this library does not train (their numbers are the paper's)
+PAPER_BASELINE_LABELS = {"d3il": "D3IL", "degail": "DeGAIL", "gwil": "GWIL", "tpil": "TPIL"}
+
+_BUFFER_TEXT = ("source expert (SE)", "source random (SR)", "target random (TR)", "target learner (TL)")
+_BUFFER_COLOR = ("#d62728", "#ff9896", "#9ecae1", "#1f4e9c")
+#: figure legend of each buffer, in ``BUFFER_NAMES`` order
+BUFFER_LABELS: dict[str, str] = dict(zip(BUFFER_NAMES, _BUFFER_TEXT, strict=True))
+#: colour of each buffer's points, in ``BUFFER_NAMES`` order
+BUFFER_COLORS: dict[str, str] = dict(zip(BUFFER_NAMES, _BUFFER_COLOR, strict=True))
+
+
+def scenario_title(scenario: str) -> str:
+    """``"cs-to-pend"`` -> ``"CS-to-Pend"``."""
+    s, t = ALL_SCENARIOS[scenario]
+    return f"{ENV_SPECS[s].name}-to-{ENV_SPECS[t].name}"
+
+
+def method_label(name: str) -> str:
+    """The label of a method in tables and figures: the registry's for ours, the paper's
+    column name for its other methods, the name itself otherwise."""
+    if name in METHODS:
+        return _registry_label(name)
+    return PAPER_BASELINE_LABELS.get(name, name)
+
+
+def json_safe(obj):
+    """JSON-safe copy: NaN/inf -> ``None``, numpy scalars -> Python, tuples -> lists."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
