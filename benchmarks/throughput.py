@@ -1,8 +1,8 @@
 """Throughput of the DIFF-IL loop on this machine: one run, one table, one JSON.
 
-    python benchmarks/throughput.py [--quick] [--out benchmarks/results/throughput.json]
+    .venv/bin/python benchmarks/throughput.py [--quick] [--out benchmarks/results/throughput.json]
 
-Measures, in the same process and run (issue "Performance"):
+Measures, in the same process and run:
 
 1. ``epoch``: wall time of full DIFF-IL epochs at ``pend-to-cs`` paper settings (model batch
    128 per buffer, 100 model steps with the 5:1 schedule, 1,000 SAC updates, 1,000 env steps,

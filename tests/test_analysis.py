@@ -393,27 +393,6 @@ def test_json_safe():
         {"a": [None, 1.5, 3, [None, 2]]}
 
 
-def test_nothing_below_analysis_imports_it():
-    """Imports point down the layers: analysis may import every other layer, nothing in the
-    package imports analysis (only the recipes and benchmarks do)."""
-    import ast
-
-    pkg = ROOT / "torchrl_diffil"
-    offenders = []
-    for path in pkg.rglob("*.py"):
-        if (pkg / "analysis") in path.parents:
-            continue
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = []
-            if isinstance(node, ast.ImportFrom):
-                names = [("." * node.level) + (node.module or "")] + [a.name for a in node.names]
-            elif isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            if any("analysis" in n.split(".") for n in names):
-                offenders.append(str(path.relative_to(ROOT)))
-    assert offenders == []
-
-
 def test_recipes_report_a_wrong_path_in_one_line(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit) as ex:

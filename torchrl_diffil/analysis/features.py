@@ -48,14 +48,14 @@ def encode_sequences(models: DIFFILModels, pixels_seq: torch.Tensor, batch_size:
 
 def source_expert_bank(run: RunAnalysis) -> dict:
     """Features of every ``B^SE`` frame (cached on ``run``), with their step and episode length."""
-    if "se_bank" not in run._cache:
+    if "se_bank" not in run.cache:
         data = run.buffers["source_expert"].data
-        run._cache["se_bank"] = {
+        run.cache["se_bank"] = {
             "features": encode_frames(run.models, data["pixels"]),
             "step": data["step_count"].reshape(-1).long(),
             "episode_length": data["episode_length"].reshape(-1).long(),
         }
-    return run._cache["se_bank"]
+    return run.cache["se_bank"]
 
 
 def _episode_frame_table(episode: Episode) -> tuple[torch.Tensor, torch.Tensor]:

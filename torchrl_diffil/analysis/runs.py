@@ -57,7 +57,8 @@ class RunAnalysis:
     epoch: int
     env_steps: int
     eval_returns: list = field(default_factory=list)
-    _cache: dict = field(default_factory=dict, repr=False)
+    #: derived arrays computed once per run (e.g. the source-expert feature bank of `features.py`)
+    cache: dict = field(default_factory=dict, repr=False)
 
     @property
     def scenario(self) -> str:

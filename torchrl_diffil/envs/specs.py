@@ -73,7 +73,7 @@ SCENARIOS: dict[str, tuple[str, str]] = {
 
 #: Same-domain sanity scenarios (not in the paper): source = target, so a learner that fails here
 #: points at the imitation pipeline, one that succeeds here but not cross-domain at the domain
-#: adaptation (issue "recipe"). Their YAMLs reuse a Table-1 scenario's hyperparameters.
+#: adaptation. Their YAMLs reuse a Table-1 scenario's hyperparameters.
 SANITY_SCENARIOS: dict[str, tuple[str, str]] = {"pend-to-pend": ("pend", "pend")}
 
 #: every scenario the recipe accepts: Table 1's, then the sanity ones
