@@ -8,7 +8,7 @@ from collections.abc import Callable
 def interleaved_rates(runs: dict[str, Callable[[int], None]], steps: int, block: int) -> dict[str, float]:
     """Items/s of each ``run(n)`` (which does ``n`` items), measured in alternating blocks.
 
-    This machine is a shared VM whose speed drifts by up to 1.5x over minutes: timing the
+    This machine is a shared VM whose speed drifts over minutes (docs/measurements.md): timing the
     variants one after another measures the drift as much as the variants. Alternating
     blocks of ``block`` items exposes all of them to the same drift.
     """

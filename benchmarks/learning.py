@@ -103,7 +103,7 @@ def cmd_summarize(a, extra):
 def cmd_table(a, extra):
     """The README's learning-evidence table from the committed result JSONs (``extra``: names)."""
     print("| run | epochs done (of 300) | learner env steps | wall time | mean of last 10 eval episodes "
-          "| best epoch | target random / expert | paper DIFF-IL |")
+          "| best epoch return | target random / expert | paper DIFF-IL |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for name in extra:
         r = json.loads((RESULTS / f"learning_{name}.json").read_text())
@@ -137,8 +137,8 @@ def cmd_study(a, extra):
         final = f"{fe['mean']:.1f} ({fe['epoch']})" if fe else "–"
         corr = col("reward/corr_true", rows[-10:])
         gaps, zeros = col("labels/max_mode_gap"), col("reward/frac_near_zero")
-        failures = sum(1 for x in rows if x.get("health/verdict") and any(
-            is_failure(f.strip()) for f in x["health/verdict"].split(";")))
+        # recomputed from the verdicts: health/failed was written with the definitions of its day
+        failures = sum(1 for x in rows if any(is_failure(f.strip()) for f in x.get("health/verdict", "").split(";")))
         print(f"| {name} | {r['seed']} | {r['epochs_done']} | {r['final_return_last10_mean']:.1f} "
               f"| {final} "
               f"| {fmt(max(col('model/wasserstein_seq'), default=None), '{:.3g}')} "

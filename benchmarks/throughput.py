@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -80,7 +79,7 @@ def bench_env(steps: int) -> dict:
 
 
 def bench_relabel(n: int, rl_steps: int, batch: int) -> dict:
-    from torchrl_diffil.data import FrameBuffer
+    from torchrl_diffil.data import FrameBuffer, relabel_frame_buffer
     from torchrl_diffil.modules import make_diffil_models
     from torchrl_diffil.transforms import DIFFILReward
 
@@ -98,9 +97,7 @@ def bench_relabel(n: int, rl_steps: int, batch: int) -> dict:
     models = make_diffil_models(32, channels_last=True).eval()
     reward = DIFFILReward(models)
     t0 = time.perf_counter()
-    seq_idx, extra = buf.next_sequence_index()
-    frames = torch.cat([buf.data["pixels"], buf.data["next_pixels"][extra]])
-    bulk = reward.rewards_from_features(reward.encode_frames(frames), seq_idx)
+    bulk = relabel_frame_buffer(buf, reward)
     t_bulk = time.perf_counter() - t0
     # per-batch path: the reward transform on each sampled batch (sequences re-encoded)
     k = max(5, rl_steps // 50)
@@ -203,7 +200,7 @@ def bench_sac(steps: int, block: int = 50) -> dict:
     same networks, batch and fused Adam; the ``vmap``-over-Q-nets variant for reference.
 
     The three run in alternating blocks of ``block`` updates after a warm-up, so that the
-    machine's drift (+-15% over minutes here) hits all three alike.
+    machine's drift (docs/measurements.md) hits all three alike.
     """
     obs_dim, act_dim, batch = 17, 6, 256
     from _timing import interleaved_rates
@@ -220,14 +217,17 @@ def bench_sac(steps: int, block: int = 50) -> dict:
 
 
 _RSS_CODE = """
-import resource, sys, torch, torchrl_diffil
-from torchrl_diffil.data import load_or_build_dataset, FrameBuffer
+import resource, sys, torch
+from torchrl_diffil.runtime import use_recipe_defaults
+use_recipe_defaults()
+from torchrl_diffil.data import load_or_build_dataset, FrameBuffer, frame_replay_buffer
 bufs = [load_or_build_dataset(e, p, size=50000, seed=0, image_size=32, progress=False)
         for e, p in (("cs", "expert"), ("cs", "random"), ("pend", "random"))]
 tl = FrameBuffer(capacity=50000)
 tl.extend(bufs[1].data[:50000].to_tensordict())
 for b in bufs:
-    for _ in range(50): b.sample(128)
+    rb = frame_replay_buffer(b, keys=("pixels_seq", "step_count", "episode_length"))
+    for _ in range(50): rb.sample(128)
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 """
 
@@ -254,7 +254,7 @@ def markdown(res: dict) -> str:
             med = res[k].get("median_epoch_s")
             extra = f"; median of {len(res[k]['epochs'])} {med:.1f} s" if med is not None else ""
             rows.append(f"| pend-to-cs epoch, {label}, B^TL {b['tl_size'] // 1000}K | ≤ 60 s | best {b['epoch_s']:.1f} s "
-                        f"(model {b['model_s']:.1f}, relabel {b['relabel_s']:.1f}, SAC {b['sac_s']:.1f}, "
+                        f"(model {b['model_s']:.1f}, relabel {b['relabel_s']:.1f}, health {b.get('health_s', 0.0):.1f}, SAC {b['sac_s']:.1f}, "
                         f"collect {b['collect_s']:.1f}){extra} | {'yes' if b['epoch_s'] <= 60 else 'no'} |")
     if "env" in res:
         e = res["env"]

@@ -14,7 +14,7 @@ from tensordict import TensorDict
 
 from torchrl_diffil.analysis import report as R
 from torchrl_diffil.analysis.tsne import tsne
-from torchrl_diffil.data import FrameBuffer
+from torchrl_diffil.data import FrameBuffer, relabel_frame_buffer
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["budget=smoke", "scenario=pend-to-cs", "scenario.model_train_num=5", "scenario.model_batch_size=8",
@@ -245,9 +245,7 @@ def test_episode_labels_and_rewards_match_the_trainer(tiny_run):
     a = episode_analysis(run, ep)
     # the rewards SAC was trained on: the trainer's bulk relabelling of the whole B^TL
     reward = DIFFILReward(run.models)
-    seq_idx, extra = buf.next_sequence_index()
-    frames = torch.cat([buf.data["pixels"], buf.data["next_pixels"][extra]])
-    expected = reward.rewards_from_features(reward.encode_frames(frames), seq_idx)[ep.rows].reshape(-1)
+    expected = relabel_frame_buffer(buf, reward)[ep.rows].reshape(-1)
     np.testing.assert_allclose(a["reward"], expected.numpy(), rtol=1e-5, atol=1e-6)
     fl, sl = a["frame_label"], a["seq_label"]
     np.testing.assert_allclose(a["reward"], -np.log(1 - fl[1:] * sl[1:] + 1e-12), rtol=1e-4, atol=1e-6)
@@ -261,8 +259,7 @@ def test_episode_labels_and_rewards_match_the_trainer(tiny_run):
     # are the trainer's relabelling with current_index, and F_f is taken at t, F_s at t + 1
     run.reward = DIFFILReward(run.models, frame_index="current")
     current = episode_analysis(run, ep)
-    expected = run.reward.rewards_from_features(run.reward.encode_frames(frames), seq_idx,
-                                                current_index=torch.arange(len(buf)))[ep.rows].reshape(-1)
+    expected = relabel_frame_buffer(buf, run.reward)[ep.rows].reshape(-1)
     np.testing.assert_allclose(current["reward"], expected.numpy(), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(current["reward"], -np.log(1 - fl[:-1] * sl[1:] + 1e-12), rtol=1e-4, atol=1e-6)
     # a method without the frame label: F_s only
@@ -305,7 +302,7 @@ def test_tsne_summary_rate_is_the_feature_space_rate(tiny_run, tmp_path):
     """The t-SNE figure's cross-domain nearest-neighbour rate is computed on the features of
     the rows it draws, whatever embeds them: recomputed here from the same rows."""
     from torchrl_diffil.analysis.common import BUFFER_LABELS
-    from torchrl_diffil.analysis.features import cross_domain_nn_rate, encode_frames, encode_sequences
+    from torchrl_diffil.analysis.features import cross_domain_nn_rate, encode_sequences
     from torchrl_diffil.analysis.figures import TSNE_SIZE, plot_tsne
     from torchrl_diffil.analysis.runs import learner_rows, load_run
 
@@ -319,7 +316,7 @@ def test_tsne_summary_rate_is_the_feature_space_rate(tiny_run, tmp_path):
         pool = learner_rows(run) if name == "target_learner" else torch.arange(len(buf))
         idx = pool[torch.randperm(pool.numel(), generator=gen)[:12]]
         td = buf.gather(idx, keys=["pixels", "pixels_seq"])
-        frames.append(encode_frames(run.models, td["pixels"]))
+        frames.append(run.reward.encode_frames(td["pixels"]).float())
         seqs.append(encode_sequences(run.models, td["pixels_seq"]))
         groups += [name] * idx.numel()
     groups = np.array(groups)

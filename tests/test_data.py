@@ -187,7 +187,7 @@ def test_bulk_relabel_of_a_frame_buffer_matches_the_reward_transform():
     including episode starts, episode ends and a FIFO that wrapped."""
     from torchrl_diffil.modules import make_diffil_models
     from torchrl_diffil.transforms import DIFFILReward
-    from torchrl_diffil.data import transitions_from_rollout
+    from torchrl_diffil.data import relabel_frame_buffer, transitions_from_rollout
 
     env = make_env("pend", seed=0, episode=9)
     rows = transitions_from_rollout(env.rollout(40, break_when_any_done=False))
@@ -197,11 +197,10 @@ def test_bulk_relabel_of_a_frame_buffer_matches_the_reward_transform():
     models = make_diffil_models(32)
     models.eval()
     reward = DIFFILReward(models)
-    seq_idx, extra = buf.next_sequence_index()
-    frames = torch.cat([buf.data["pixels"], buf.data["next_pixels"][extra]])
-    bulk = reward.rewards_from_features(reward.encode_frames(frames), seq_idx)
+    bulk = relabel_frame_buffer(buf, reward)
     direct = reward(buf.gather(torch.arange(len(buf))))["next", "reward"]
     torch.testing.assert_close(bulk, direct, rtol=1e-4, atol=1e-5)
+    _, extra = buf.next_sequence_index()
     assert extra.numel() < len(buf) // 2  # most next frames are the following row's frame
 
 

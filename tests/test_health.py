@@ -104,7 +104,7 @@ def test_label_means_by_mode_leave_the_models_as_they_were():
     loss.generator_loss(td)  # move the running statistics off their initial values
     models.train()
     before = {k: v.clone() for k, v in models.state_dict().items()}
-    out = label_means_by_mode(loss, td, BUFFERS)
+    out = label_means_by_mode(loss, td)
     for net in ("seq", "frame"):
         for buffer in BUFFERS:
             for mode in ("eval", "train"):
@@ -123,7 +123,7 @@ def test_label_means_by_mode_see_recalibrated_statistics():
         feats = loss.encode(td)
     models.label_seq.set_batchnorm_statistics(feats.seq)
     models.label_frame.set_batchnorm_statistics(feats.frame)
-    assert label_means_by_mode(loss, td, BUFFERS)["labels/max_mode_gap"] < 0.02
+    assert label_means_by_mode(loss, td)["labels/max_mode_gap"] < 0.02
 
 
 def test_encoder_gradient_norms_one_per_encoder_side_term():
@@ -142,3 +142,44 @@ def test_encoder_gradient_norms_one_per_encoder_side_term():
     grads = torch.autograd.grad(terms["loss_reconstruction"], list(models.encoder.parameters()), allow_unused=True)
     expected = math.sqrt(sum(float(g.pow(2).sum()) for g in grads if g is not None))
     assert out["grad_encoder/reconstruction"] == pytest.approx(expected, rel=1e-4)
+
+
+def _tiny_trainer(tmp_path, data_dir, name, **kw):
+    from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
+    from torchrl_diffil.trainers.diffil import DIFFILTrainer
+
+    cfg = DIFFILRunConfig(
+        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5,
+                                model_batch_size=8, rl_train_num=5),
+        budget=BudgetConfig(name="smoke", epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
+                            env_steps_per_epoch=50, eval_episodes=1, final_eval_episodes=1),
+        out_dir=str(tmp_path / name), data_dir=str(data_dir), progress=False, rl_batch_size=32, **kw)
+    return DIFFILTrainer(cfg, cfg.out_dir)
+
+
+def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
+    """The same epoch with the encoder-gradient diagnostic on and off, and with the other
+    diagnostics run twice: the models and SAC end bit-identical."""
+    runs = {}
+    for name, every, extra in (("off", 0, False), ("on", 1, True)):
+        trainer = _tiny_trainer(tmp_path, data_dir, name, health_grad_every=every)
+        if extra:  # the label/reward diagnostics an extra time, before the real epoch
+            trainer.fill_initial_target_learner()
+            trainer.health(torch.zeros(len(trainer.buffers["target_learner"]), 1))
+        trainer.run()
+        runs[name] = trainer
+    assert "grad_encoder/reconstruction" in runs["on"].history[0]
+    assert "grad_encoder/reconstruction" not in runs["off"].history[0]
+    for a, b in ((runs["off"].models, runs["on"].models), (runs["off"].sac_loss, runs["on"].sac_loss)):
+        for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+            assert torch.equal(va, vb), k
+    assert runs["off"].eval_returns == runs["on"].eval_returns
+
+
+def test_recalibrated_reward_batchnorm_reads_like_training_mode(tmp_path, data_dir):
+    trainer = _tiny_trainer(tmp_path, data_dir, "recal", reward_batchnorm="recalibrated")
+    trainer.run()
+    row = trainer.history[0]
+    assert row["labels/max_mode_gap"] < 0.1  # eval-mode labels now read as the losses' batch statistics do
+    bn = trainer.models.label_seq.net[0]
+    assert not torch.equal(bn.running_var, torch.ones_like(bn.running_var))

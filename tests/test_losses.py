@@ -15,6 +15,7 @@ from torchrl_diffil.objectives import (
     frame_time_label_loss,
     gradient_penalty,
     METHODS,
+    reconstruction_loss,
     sequence_label_loss,
     time_labels,
     wgan_critic_loss,
@@ -426,3 +427,18 @@ def test_gp_placement_readings():
     gp = out[False]["gradient_penalty"]
     torch.testing.assert_close(out[False]["loss_critic"].detach(), 50.0 * w + 10.0 * gp, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(out[True]["loss_critic"].detach(), 50.0 * (w + 10.0 * gp), rtol=1e-4, atol=1e-4)
+
+
+def test_reconstruction_scale_multiplies_only_the_image_error(models):
+    """reconstruction_scale=65536 is the authors' squared error on the 0-255 scale: the image
+    term grows by exactly that factor and nothing else changes."""
+    td = _batch()
+    torch.manual_seed(3)
+    plain = DIFFILLoss(models, reconstruction_scale=1.0).generator_loss(td)
+    torch.manual_seed(3)
+    scaled = DIFFILLoss(models, reconstruction_scale=65536.0).generator_loss(td)
+    torch.testing.assert_close(scaled["loss_reconstruction"], 65536.0 * plain["loss_reconstruction"])
+    for key in ("loss_generator", "loss_consistency", "loss_label_seq", "loss_label_frame"):
+        torch.testing.assert_close(scaled[key], plain[key], msg=key)
+    a, b = torch.rand(2, 3, 8, 8), torch.rand(2, 3, 8, 8)
+    torch.testing.assert_close(reconstruction_loss(a, b, 256.0 ** 2), ((a - b) * 256).pow(2).mean())

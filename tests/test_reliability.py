@@ -50,7 +50,7 @@ def test_skip_mode_skips_non_finite_steps(tmp_path, data_dir, monkeypatch):
         return out
 
     monkeypatch.setattr(trainer.loss, "critic_loss", poisoned)
-    trainer._fill_initial_tl()
+    trainer.fill_initial_target_learner()
     trainer.model_phase()
     after = list(trainer.models.critic_parameters())
     assert all(torch.equal(a, b) for a, b in zip(before, after))  # no step was taken
@@ -119,7 +119,7 @@ def test_dm_control_physics_error_becomes_a_truncation(monkeypatch):
     def diverge(n):
         raise PhysicsError("Physics state is invalid. Warning(s) raised: mjWARN_BADQACC")
 
-    monkeypatch.setattr(backend._physics, "step", diverge)
+    monkeypatch.setattr(backend.physics, "step", diverge)
     td = env.rand_step(td)
     assert td["next", "truncated"].item() and not td["next", "terminated"].item()
     assert env.base_env.physics_failures == 1

@@ -3,7 +3,7 @@ import torch
 from torchrl.data import ReplayBuffer
 
 from test_data import _rows
-from torchrl_diffil.data.buffer import FrameBuffer, FrameStorage, frame_replay_buffer
+from torchrl_diffil.data.buffer import FrameBuffer, FrameStorage, frame_replay_buffer, relabel_frame_buffer
 from torchrl_diffil.envs import make_env
 from torchrl_diffil.modules import make_diffil_models
 from torchrl_diffil.transforms import DIFFILReward
@@ -42,9 +42,7 @@ def test_diffil_reward_as_the_buffer_transform_matches_the_bulk_relabel():
     from torchrl_diffil.data import transitions_from_rollout
 
     rb.extend(transitions_from_rollout(env.rollout(40, break_when_any_done=False)))  # wraps
-    seq_idx, extra = buf.next_sequence_index()
-    frames = torch.cat([buf.data["pixels"], buf.data["next_pixels"][extra]])
-    bulk = reward.rewards_from_features(reward.encode_frames(frames), seq_idx)
+    bulk = relabel_frame_buffer(buf, reward)
     idx = buf.sample_indices(16, torch.Generator().manual_seed(1))
     sampled = rb.sample(16)["next", "reward"]
     torch.testing.assert_close(sampled, bulk[idx], rtol=1e-4, atol=1e-5)

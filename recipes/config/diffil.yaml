@@ -12,7 +12,9 @@ seed: 0
 device: cpu               # cpu | cuda
 critic_steps_per_generator_step: 5   # the paper's 5:1 critic:generator ratio (n = 5)
 rl_batch_size: 256
-sac_lr: 3.0e-4
+reconstruction_scale: 65536.0  # image error x 256^2: a squared error on the 0-255 scale, as the authors' code
+                          # computes it (1: plain MSE, under which the term barely reaches the encoder; docs/stability.md)
+sac_lr: 1.0e-3            # the paper's shared table ("Optimizer 1e-3"); the study's runs use it (docs/stability.md)
 sac_alpha_init: 1.0       # SAC's initial entropy weight (torchrl's default 1.0)
 gamma: 0.99
 tau: 0.005
@@ -27,7 +29,8 @@ bf16: false               # opt-in bf16 autocast for the CNNs (changes numerics 
 threads_model: 2
 threads_rl: 1
 on_nan: stop              # stop | skip
-reward_batchnorm: running # label-net BatchNorm statistics the reward uses: running (torch's EMA) | recalibrated
+reward_batchnorm: recalibrated  # label-net BatchNorm statistics for the reward: recalibrated on the current
+                          # features each epoch | running (torch's EMA, which lagged the features; docs/stability.md)
 batchnorm_recalibration_batches: 4   # recalibrated: model batches of all four buffers the statistics come from
 health_grad_every: 5      # every n epochs: gradient norm each loss term sends into the encoder (0: off)
 

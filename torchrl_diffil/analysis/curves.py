@@ -5,7 +5,7 @@ from pathlib import Path
 
 from ..envs import ALL_SCENARIOS
 from .paper import PAPER_RESULTS
-from .plotting import pyplot, save_figure
+from .plotting import figure_factory, save_figure
 
 __all__ = ["plot_learning_curve", "target_references", "run_references", "plot_run_learning_curve"]
 
@@ -44,7 +44,7 @@ def plot_learning_curve(metrics: dict, path: str | Path, references: dict | None
         metrics: the ``metrics.json`` content of a run.
         references: optional ``{label: value}`` horizontal lines (expert, random, paper).
     """
-    plt = pyplot()
+    plt = figure_factory()
 
     rows = [r for r in metrics["history"] if "eval/return" in r]
     fig, ax = plt.subplots(figsize=(6, 3.6))

@@ -22,20 +22,11 @@ from ..modules import DIFFILModels, concat_sequence_features
 from .episodes import Episode
 from .runs import RunAnalysis
 
-__all__ = ["encode_frames", "encode_sequences", "source_expert_bank", "episode_analysis", "cross_domain_nn_rate",
+__all__ = ["encode_sequences", "source_expert_bank", "episode_analysis", "cross_domain_nn_rate",
            "SOURCE_BUFFERS"]
 
 #: the buffers of the source domain (the others are the target's)
 SOURCE_BUFFERS = ("source_expert", "source_random")
-
-
-@torch.no_grad()
-def encode_frames(models: DIFFILModels, pixels: torch.Tensor, batch_size: int = 1024) -> torch.Tensor:
-    """Per-frame features ``[N, D]`` of uint8 frames ``[N, 3, H, W]`` (eval mode, no grad)."""
-    models.eval()
-    if pixels.shape[0] == 0:
-        return torch.zeros(0, models.feature_dim)
-    return torch.cat([models.encoder(chunk).float() for chunk in pixels.split(batch_size)])
 
 
 @torch.no_grad()
@@ -51,7 +42,7 @@ def source_expert_bank(run: RunAnalysis) -> dict:
     if "se_bank" not in run.cache:
         data = run.buffers["source_expert"].data
         run.cache["se_bank"] = {
-            "features": encode_frames(run.models, data["pixels"]),
+            "features": run.reward.encode_frames(data["pixels"]).float(),
             "step": data["step_count"].reshape(-1).long(),
             "episode_length": data["episode_length"].reshape(-1).long(),
         }

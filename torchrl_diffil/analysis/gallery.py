@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .plotting import pyplot, save_figure
+from .plotting import figure_factory, save_figure
 
 # the env modules import mujoco, which reads MUJOCO_GL once: they are imported inside the
 # functions so that main() can apply use_recipe_defaults() first
@@ -54,7 +54,7 @@ def episode_frames(env_id: str, n_frames: int = 6, seed: int = 0, steps: int = 2
 def make_gallery(out: str | Path, n_frames: int = 6, seed: int = 0) -> Path:
     from ..envs import ENV_SPECS
 
-    plt = pyplot()
+    plt = figure_factory()
 
     rows = {e: episode_frames(e, n_frames, seed) for e in ENV_SPECS}
     ncols = max(len(f) for f in rows.values())

@@ -32,7 +32,7 @@ PAPER_RESULTS: dict[str, dict[str, tuple[float, float]]] = {
 
 def expert_table() -> str:
     """Markdown table of every shipped expert: kind, budget, expert vs random return (the
-    README's table; ``python recipes/install_expert.py --table``). MuJoCo returns also per step."""
+    docs/measurements.md#source-experts; ``python recipes/install_expert.py --table``). MuJoCo returns also per step."""
     rows = ["| source env | kind | budget | expert return | random return |", "| --- | --- | --- | --- | --- |"]
     for env_id, spec in ENV_SPECS.items():
         if not (EXPERTS_DIR / f"{env_id}.json").exists():

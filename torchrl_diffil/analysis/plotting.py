@@ -1,23 +1,39 @@
-"""Headless matplotlib: one place for the backend choice and for writing a figure."""
+"""Headless figures: one place for how a figure is made and written.
+
+Figures are :class:`matplotlib.figure.Figure` objects made without ``pyplot``, so drawing one
+neither switches the user's matplotlib backend nor touches pyplot's global state (a notebook
+keeps its inline backend).
+"""
 from __future__ import annotations
 
 from pathlib import Path
 
+__all__ = ["figure_factory", "save_figure"]
 
-def pyplot():
-    """``matplotlib.pyplot`` on the non-interactive Agg backend (no display needed)."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+class _Figures:
+    """The two pyplot-style constructors the figures use, on ``matplotlib.figure.Figure``."""
 
-    return plt
+    @staticmethod
+    def figure(figsize=None, **kwargs):
+        from matplotlib.figure import Figure
+
+        return Figure(figsize=figsize, **kwargs)
+
+    @staticmethod
+    def subplots(*args, figsize=None, dpi=None, **kwargs):
+        fig = _Figures.figure(figsize=figsize, dpi=dpi)
+        return fig, fig.subplots(*args, **kwargs)
+
+
+def figure_factory() -> type[_Figures]:
+    """``figure(...)`` and ``subplots(...)`` as in pyplot, returning backend-free figures."""
+    return _Figures
 
 
 def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Write ``fig`` to ``path`` (parents created) and close it."""
+    """Write ``fig`` to ``path`` (parents created)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
-    pyplot().close(fig)
     return path

@@ -41,7 +41,7 @@ from ..objectives import METHOD_NAMES
 from .common import PAPER_BASELINE_LABELS, json_safe, method_label, scenario_title
 from .curves import target_references
 from .paper import PAPER_RESULTS
-from .plotting import pyplot, save_figure
+from .plotting import figure_factory, save_figure
 
 __all__ = ["find_runs", "run_value", "run_budget", "uses_per_step", "summarize", "markdown_table", "runs_table",
            "cells_text", "plot_scenario_curves", "write_report", "CellSummary", "OUR_METHODS", "PAPER_BASELINES",
@@ -284,7 +284,7 @@ def seed_band(runs: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
 def plot_scenario_curves(runs: list[dict], scenario: str, out: str | Path, last: int = 10) -> Path:
     """Learning curves of every method (and budget) of ``scenario`` on one plot (mean ± std
     over seeds; runs of different budgets are separate lines)."""
-    plt = pyplot()
+    plt = figure_factory()
 
     fig, ax = plt.subplots(figsize=(CURVE_SIZE[0] / 100, CURVE_SIZE[1] / 100))
     runs = [m for m in runs if m["scenario"] == scenario]

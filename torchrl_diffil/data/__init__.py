@@ -1,6 +1,7 @@
 """Experts, offline pixel datasets and frame buffers (paper Appendix B.1)."""
 from .buffer import (  # noqa: F401
-    TRANSITION_KEYS, FrameBuffer, FrameSampler, FrameStorage, FrameWriter, frame_replay_buffer, transitions_from_rollout,
+    TRANSITION_KEYS, FrameBuffer, FrameSampler, FrameStorage, FrameWriter, frame_replay_buffer, relabel_frame_buffer,
+    transitions_from_rollout,
 )
 from .datasets import (  # noqa: F401
     DatasetError, collect_transitions, default_data_dir, load_dataset, load_or_build_dataset, save_dataset,

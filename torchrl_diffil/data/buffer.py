@@ -19,6 +19,7 @@ keeps every transition's reward frame available even at episode ends.
 """
 from __future__ import annotations
 
+from contextlib import nullcontext
 from pathlib import Path
 
 import torch
@@ -30,9 +31,10 @@ from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.storages import Storage
 from torchrl.data.replay_buffers.writers import Writer
 
-from ..transforms.pixels import SEQ_LEN
+from ..modules.networks import SEQ_LEN
 
-__all__ = ["FrameBuffer", "TRANSITION_KEYS", "FrameStorage", "FrameWriter", "FrameSampler", "frame_replay_buffer"]
+__all__ = ["FrameBuffer", "TRANSITION_KEYS", "FrameStorage", "FrameWriter", "FrameSampler", "frame_replay_buffer",
+           "relabel_frame_buffer"]
 
 TRANSITION_KEYS = ("pixels", "next_pixels", "observation", "next_observation", "action", "reward",
                    "terminated", "truncated", "done", "step_count", "episode_length")
@@ -85,6 +87,10 @@ class FrameBuffer:
     def __len__(self) -> int:
         return self._size
 
+    def clear(self) -> None:
+        """Forget every stored row (capacity unchanged)."""
+        self._data, self._size, self._cursor = None, 0, 0
+
     @property
     def data(self) -> TensorDictBase:
         """The stored rows in storage order (only the filled part)."""
@@ -115,7 +121,8 @@ class FrameBuffer:
         ``("next", "pixels")`` / ``("next", "pixels_seq")`` (frames ending at ``o_{t+1}``)."""
         idx = torch.as_tensor(idx, dtype=torch.long)
         # without "pixels" or "next" entries the rows' own frames are not needed: skip their copy
-        frames = keys is None or any(unravel_key(k) == "pixels" or unravel_key(k)[0] == "next" for k in keys)
+        heads = [k if isinstance(k, str) else k[0] for k in map(unravel_key, keys or ())]
+        frames = keys is None or any(h in ("pixels", "next") for h in heads)
         rows = (self._data if frames else self._data.exclude("pixels", "next_pixels"))[idx]
         seq_idx = self.sequence_indices(idx)
         pix = self._data["pixels"]
@@ -163,9 +170,6 @@ class FrameBuffer:
         seq = self.sequence_indices(rows, length)
         return torch.cat([seq[:, 1:], next_idx.unsqueeze(1)], 1), extra_rows
 
-    def sample(self, n: int, generator: torch.Generator | None = None) -> TensorDict:
-        return self.gather(self.sample_indices(n, generator))
-
     # -- state -------------------------------------------------------------------------------
     def state_dict(self) -> dict:
         return {"data": None if self._data is None else self.data.to_dict(),
@@ -181,6 +185,30 @@ class FrameBuffer:
             stored = td_from_state(state["data"])
             self._data = stored if stored.shape[0] == self.capacity else \
                 torch.cat([stored, _zeros_like_rows(stored, self.capacity - stored.shape[0])])
+
+
+@torch.no_grad()
+def relabel_frame_buffer(buf: FrameBuffer, reward, *, device=None, autocast=None) -> torch.Tensor:
+    """DIFF-IL rewards ``[N, 1]`` of every row of ``buf`` (bulk relabelling, paper Eq. A.6).
+
+    Every stored frame is encoded once (``o_t+1`` of a row is the next row's frame unless the
+    episode ends there) and the rewards come from
+    :meth:`~torchrl_diffil.transforms.DIFFILReward.rewards_from_features`: the same numbers as
+    ``reward`` applied to every gathered row (tested), at a fraction of the cost.
+
+    Args:
+        buf: the frame buffer (e.g. ``B^TL``).
+        reward: a :class:`~torchrl_diffil.transforms.DIFFILReward`.
+        device: where to encode (default: where the frames are).
+        autocast: a context manager to encode under (e.g. bf16 autocast).
+    """
+    seq_idx, extra_rows = buf.next_sequence_index()
+    data = buf.data
+    frames = torch.cat([data["pixels"], data["next_pixels"][extra_rows]])
+    with autocast if autocast is not None else nullcontext():
+        feats = reward.encode_frames(frames.to(device)).float()
+    return reward.rewards_from_features(feats, seq_idx.to(feats.device),
+                                        current_index=torch.arange(len(buf), device=feats.device))
 
 
 def _zeros_like_rows(rows: TensorDictBase, n: int) -> TensorDict:
@@ -237,6 +265,14 @@ class FrameStorage(Storage):
         self.buffer = buffer
         self.keys = keys
 
+    @property
+    def max_size(self) -> int:
+        return self.buffer.capacity
+
+    @max_size.setter
+    def max_size(self, value: int) -> None:  # set by Storage.__init__; the buffer's capacity rules
+        pass
+
     def set(self, cursor, data, *, set_cursor: bool = True):
         raise RuntimeError("FrameStorage keeps transitions in time order: write through FrameWriter / ReplayBuffer.extend")
 
@@ -253,9 +289,10 @@ class FrameStorage(Storage):
         self.buffer.load_state_dict(state_dict)
 
     def _empty(self) -> None:
-        self.buffer = FrameBuffer(capacity=self.buffer.capacity)
+        self.buffer.clear()  # in place: other views of the same FrameBuffer stay in sync
 
     def dumps(self, path) -> None:
+        Path(path).mkdir(parents=True, exist_ok=True)
         torch.save(self.state_dict(), Path(path) / "frame_storage.pt")
 
     def loads(self, path) -> None:
@@ -309,6 +346,7 @@ class FrameSampler(Sampler):
             self.generator.set_state(state_dict["generator"])
 
     def dumps(self, path) -> None:
+        Path(path).mkdir(parents=True, exist_ok=True)
         torch.save(self.state_dict(), Path(path) / "frame_sampler.pt")
 
     def loads(self, path) -> None:

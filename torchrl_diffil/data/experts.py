@@ -6,8 +6,8 @@ next to a random policy's. SAC weights sit beside it as ``<env_id>.pt`` and load
 ``torch.load(weights_only=True)``.
 
 Where SAC could not produce an expert that clearly solves its task within an affordable CPU
-budget (DMC pendulum swing-up: return 0 after 80K SAC steps here, a sparse-reward
-exploration failure; docs/design.md, environments), the expert is a scripted controller that
+budget (DMC pendulum swing-up, a sparse-reward exploration failure:
+docs/measurements.md#source-experts), the expert is a scripted controller that
 does; its JSON says so.
 
 The markdown table of the shipped experts is rendered by

@@ -37,6 +37,7 @@ from torch import nn
 from .fused import conv_leaky_relu
 
 __all__ = [
+    "SEQ_LEN",
     "Encoder",
     "Decoder",
     "WGANCritic",
@@ -51,6 +52,8 @@ __all__ = [
 _CONV_CHANNELS = (16, 16, 32, 32, 64, 64)
 _CONV_STRIDES = (1, 2, 1, 2, 1, 2)
 _DOWNSAMPLING = 8  # three stride-2 convolutions
+#: Frames per sequence, ``L = 4`` in the paper (section 3.3): the one home of this number
+SEQ_LEN = 4
 
 
 def _check_image_size(image_size: int) -> int:
@@ -369,7 +372,7 @@ class DIFFILModels(nn.Module):
         label_frame: LabelNet,
         label_seq: LabelNet,
         *,
-        seq_len: int = 4,
+        seq_len: int = SEQ_LEN,
     ) -> None:
         super().__init__()
         self.encoder = encoder
@@ -448,7 +451,7 @@ class DIFFILModels(nn.Module):
 def make_diffil_models(
     image_size: int,
     feature_dim: int = 32,
-    seq_len: int = 4,
+    seq_len: int = SEQ_LEN,
     *,
     channels_last: bool = False,
     negative_slope: float = 0.01,

@@ -124,14 +124,16 @@ def gradient_penalty(
     return (grad.flatten(1).norm(2, dim=1) - 1).pow(2).mean()
 
 
-def reconstruction_loss(reconstruction: torch.Tensor, images: torch.Tensor) -> torch.Tensor:
-    """Reconstruction term of Eq. (A.3), ``||o_t - q^d(z_t)||``, read as a pixel-wise MSE.
+def reconstruction_loss(reconstruction: torch.Tensor, images: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
+    """Reconstruction term of Eq. (A.3), ``||o_t - q^d(z_t)||``: ``scale`` times the pixel-wise MSE.
 
-    Both images are in the encoder's float scale (:meth:`Encoder.preprocess`). The paper's
-    ``||.||_2`` is implemented as the mean of squared errors (docs/design.md#paper-readings): the usual choice for
-    autoencoders and what keeps the scale of ``lambda_recon`` independent of the image size.
+    Both images are in the encoder's float scale (:meth:`Encoder.preprocess`, ``[-0.5, 0.5]``). The
+    paper's ``||.||_2`` is the mean of squared errors, which keeps the scale of ``lambda_recon``
+    independent of the image size; ``scale = 65536`` (= 256²) makes it a squared error on the
+    0–255 pixel scale, as the authors' code computes it (docs/design.md#paper-readings). With
+    ``scale = 1`` the term barely reaches the encoder (docs/stability.md).
     """
-    return F.mse_loss(reconstruction, images)
+    return scale * F.mse_loss(reconstruction, images)
 
 
 def feature_consistency_loss(re_encoded: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
@@ -257,7 +259,8 @@ class DIFFILLoss(LossModule):
     * ``loss_critic = lambda_disc * (w_f L_disc,f + w_s L_disc,s) + lambda_gp * (w_f GP_f + w_s GP_s)``
     * ``loss_generator = lambda_gen * (w_f L_gen,f + w_s L_gen,s)`` (the text's
       ``lambda_gen L_disc`` read as ``lambda_gen L_gen``)
-    * ``loss_reconstruction = lambda_recon * sum_d MSE``, ``loss_consistency = lambda_fcon * sum_d MSE``
+    * ``loss_reconstruction = lambda_recon * reconstruction_scale * sum_d MSE``,
+      ``loss_consistency = lambda_fcon * sum_d MSE``
     * ``loss_label_seq = lambda^S * BCE_S + lambda^T * BCE_T``, ``loss_label_frame = lambda_label_frame * BCE``
 
     BatchNorm: each critic and label net is called once on the rows of all four buffers
@@ -273,6 +276,10 @@ class DIFFILLoss(LossModule):
         lambda_disc (float): ``lambda_disc``. Defaults to ``1``.
         lambda_gen (float): ``lambda_gen``. Defaults to ``1`` (configs override per task).
         lambda_recon (float): ``lambda_recon``. Defaults to ``0.5``.
+        reconstruction_scale (float): multiplies the image MSE (:func:`reconstruction_loss`):
+            ``1`` reads ``||.||`` as the mean squared error of unit-range images, ``65536`` as
+            the authors' squared error on the 0–255 scale (the recipe's default). Defaults
+            to ``1``.
         lambda_fcon (float): ``lambda_fcon``. Defaults to ``1``.
         lambda_gp (float): ``lambda_gp``. Defaults to ``10``.
         alpha (float): frame/sequence WGAN balance. Defaults to ``0.5``.
@@ -386,6 +393,7 @@ class DIFFILLoss(LossModule):
         lambda_disc: float = 1.0,
         lambda_gen: float = 1.0,
         lambda_recon: float = 0.5,
+        reconstruction_scale: float = 1.0,
         lambda_fcon: float = 1.0,
         lambda_gp: float = 10.0,
         alpha: float = 0.5,
@@ -406,6 +414,7 @@ class DIFFILLoss(LossModule):
         self.lambda_disc = lambda_disc
         self.lambda_gen = lambda_gen
         self.lambda_recon = lambda_recon
+        self.reconstruction_scale = reconstruction_scale
         self.lambda_fcon = lambda_fcon
         self.lambda_gp = lambda_gp
         self.alpha = alpha
@@ -571,8 +580,8 @@ class DIFFILLoss(LossModule):
         z_source, z_target = feats.frame[:n_s], feats.frame[n_s:]
         images = models.encoder.preprocess(feats.pixels)
         out["loss_reconstruction"] = self.lambda_recon * (
-            reconstruction_loss(models.decoder_source(z_source), images[:n_s])
-            + reconstruction_loss(models.decoder_target(z_target), images[n_s:])
+            reconstruction_loss(models.decoder_source(z_source), images[:n_s], self.reconstruction_scale)
+            + reconstruction_loss(models.decoder_target(z_target), images[n_s:], self.reconstruction_scale)
         )
         cross_images = torch.cat([models.decoder_target(z_source), models.decoder_source(z_target)])
         re_encoded = models.encoder.forward_preprocessed(cross_images)

@@ -57,7 +57,7 @@ class BudgetConfig:
     env_steps_per_epoch: int = 1_000
     eval_every: int = 1
     eval_episodes: int = 2
-    final_eval_every: int = 10
+    final_eval_every: int = 6
     final_eval_episodes: int = 10
 
 
@@ -70,7 +70,8 @@ class DIFFILRunConfig:
     device: str = "cpu"
     critic_steps_per_generator_step: int = 5
     rl_batch_size: int = 256
-    sac_lr: float = 3e-4
+    reconstruction_scale: float = 65536.0
+    sac_lr: float = 1e-3
     sac_alpha_init: float = 1.0
     gamma: float = 0.99
     tau: float = 0.005
@@ -86,7 +87,7 @@ class DIFFILRunConfig:
     threads_rl: int = 1
     on_nan: str = "stop"
     health_grad_every: int = 5
-    reward_batchnorm: str = "running"
+    reward_batchnorm: str = "recalibrated"
     batchnorm_recalibration_batches: int = 4
 
 
@@ -127,6 +128,8 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
     for key in ("critic_steps_per_generator_step", "rl_batch_size", "threads_model", "threads_rl"):
         if getattr(cfg, key) <= 0:
             _fail(key, getattr(cfg, key), "must be positive")
+    if cfg.reconstruction_scale <= 0:
+        _fail("reconstruction_scale", cfg.reconstruction_scale, "must be > 0")
     if cfg.sac_lr <= 0 or cfg.sac_alpha_init <= 0:
         _fail("sac_lr/sac_alpha_init", (cfg.sac_lr, cfg.sac_alpha_init), "must be > 0")
     if not 0 < cfg.gamma < 1:

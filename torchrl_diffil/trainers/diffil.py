@@ -34,7 +34,7 @@ from torchrl.collectors import Collector
 from tqdm import tqdm
 
 from ..data import FrameBuffer, load_or_build_dataset, transitions_from_rollout
-from ..data.buffer import frame_replay_buffer
+from ..data.buffer import frame_replay_buffer, relabel_frame_buffer
 from ..data.datasets import collect_transitions
 from ..envs import ENV_SPECS, make_env
 from ..modules import DIFFILModels, make_diffil_models
@@ -84,7 +84,7 @@ def build_models_and_losses(cfg: DIFFILRunConfig) -> tuple[DIFFILModels, DIFFILL
     models = make_diffil_models(run_image_size(cfg), channels_last=cfg.channels_last)
     loss = DIFFILLoss.from_method(
         cfg.method, models, lambda_disc=s.lambda_disc, lambda_gen=s.lambda_gen,
-        lambda_recon=s.lambda_recon, lambda_fcon=s.lambda_fcon, lambda_gp=s.lambda_gp, alpha=s.alpha,
+        lambda_recon=s.lambda_recon, reconstruction_scale=cfg.reconstruction_scale, lambda_fcon=s.lambda_fcon, lambda_gp=s.lambda_gp, alpha=s.alpha,
         lambda_label_seq_source=s.lambda_label_seq_source, lambda_label_seq_target=s.lambda_label_seq_target,
         lambda_label_frame=s.lambda_label_frame, gp_scaled_by_disc=s.gp_scaled_by_disc,
     )
@@ -113,6 +113,9 @@ class DIFFILTrainer:
         self.buffers = load_static_datasets(cfg, progress=cfg.progress)
         self.buffers["target_learner"] = FrameBuffer(capacity=b.tl_buffer_size)
         # --- models and losses -------------------------------------------------------------------
+        # seeded again: building a missing dataset draws from the global RNG, and a run must
+        # start from the same weights whether its datasets were cached or not
+        seed_everything(cfg.seed)
         self.models, self.loss, self.reward = build_models_and_losses(cfg)
         self.models.to(self.device)
         self.opt_critic = adam(self.models.critic_parameters(), s.model_lr)
@@ -129,8 +132,10 @@ class DIFFILTrainer:
         self.sac_loss.to(self.device)
         self.opt_sac = adam(self.sac_loss.parameters(), cfg.sac_lr)
         self.generator = torch.Generator().manual_seed(cfg.seed)
-        # diagnostics draw their own batches: turning them on or off leaves training unchanged
+        # diagnostics draw their own batches: turning them on or off leaves training unchanged;
+        # the BatchNorm recalibration (part of training) has its own draws too
         self.diag_generator = torch.Generator().manual_seed(cfg.seed + 7)
+        self.recal_generator = torch.Generator().manual_seed(cfg.seed + 8)
         # --- replay buffers (torchrl ReplayBuffer over the frame stores) ---------------------------
         # B^TL as the collector writes it and a user samples it (full rows, reward transform-ready)
         self.tl_replay = frame_replay_buffer(self.buffers["target_learner"], generator=self.generator)
@@ -139,6 +144,8 @@ class DIFFILTrainer:
                              for name in BUFFER_NAMES}
         self.diag_replay = {name: frame_replay_buffer(self.buffers[name], keys=_MODEL_KEYS, generator=self.diag_generator)
                             for name in BUFFER_NAMES}
+        self.recal_replay = {name: frame_replay_buffer(self.buffers[name], keys=_MODEL_KEYS, generator=self.recal_generator)
+                             for name in BUFFER_NAMES}
         # --- state -------------------------------------------------------------------------------
         self.epoch = 0
         self.env_steps = 0
@@ -149,7 +156,7 @@ class DIFFILTrainer:
         self._collector = None
 
     # ------------------------------------------------------------------------------ B^TL
-    def _fill_initial_tl(self) -> None:
+    def fill_initial_target_learner(self) -> None:
         """``B^TL`` starts with random target transitions (paper B.1), learner episode length."""
         n = self.cfg.budget.tl_init_size
         if n:
@@ -240,7 +247,7 @@ class DIFFILTrainer:
         seq, frame = [], []
         with self._autocast():
             for _ in range(n):
-                feats = self.loss.encode(self.model_batch(self.diag_replay))
+                feats = self.loss.encode(self.model_batch(self.recal_replay))
                 seq.append(feats.seq.float())
                 frame.append(feats.frame.float())
         self.models.label_seq.set_batchnorm_statistics(torch.cat(seq))
@@ -249,14 +256,8 @@ class DIFFILTrainer:
     @torch.no_grad()
     def relabel_target_learner(self) -> torch.Tensor:
         """Rewards ``[N, 1]`` of every ``B^TL`` row from features encoded once per frame."""
-        buf = self.buffers["target_learner"]
-        seq_idx, extra_rows = buf.next_sequence_index()
-        data = buf.data
-        frames = torch.cat([data["pixels"], data["next_pixels"][extra_rows]])
-        with self._autocast():
-            feats = self.reward.encode_frames(frames.to(self.device)).float()
-        rewards = self.reward.rewards_from_features(feats, seq_idx.to(self.device),
-                                                    current_index=torch.arange(len(buf), device=self.device))
+        rewards = relabel_frame_buffer(self.buffers["target_learner"], self.reward, device=self.device,
+                                       autocast=self._autocast())
         if not torch.isfinite(rewards).all():
             raise NonFiniteError(f"non-finite DIFF-IL reward at epoch {self.epoch}")
         return rewards
@@ -269,7 +270,7 @@ class DIFFILTrainer:
         ``health_grad_every`` epochs the gradient each loss term sends into the encoder."""
         td = self.model_batch(self.diag_replay)
         with self._autocast():
-            row = label_means_by_mode(self.loss, td, BUFFER_NAMES)
+            row = label_means_by_mode(self.loss, td)
             k, number = self.cfg.health_grad_every, self.epoch + 1
             if k and (number == 1 or number % k == 0):
                 row.update(encoder_gradient_norms(self.loss, td))
@@ -324,13 +325,13 @@ class DIFFILTrainer:
         return " | ".join(parts)
 
     def train_epoch(self) -> dict:
-        """One epoch of Algorithm 1 (module docstring, steps 1-5 without the checkpoint).
+        """One epoch of Algorithm 1 (module docstring, steps 1-6 without the checkpoint).
 
         Returns the epoch's metrics row: losses and diagnostics, evaluation when due, the
         health flags and verdict, and the wall time of each phase (``time/<phase>_s`` for
         model, relabel, health, rl, collect, eval; ``time/epoch_s`` their sum).
         """
-        cfg, b = self.cfg, self.cfg.budget
+        cfg = self.cfg
         times: dict[str, float] = {}
 
         @contextmanager
@@ -372,6 +373,8 @@ class DIFFILTrainer:
         and at the last one."""
         b = self.cfg.budget
         H = ENV_SPECS[self.target].expert_episode_length
+        # seeded from the epoch: a resumed run evaluates from the same starts as an unbroken one
+        self.eval_env.set_seed(self.cfg.seed + 10_000 + self.epoch)
         out = {}
         last = self.epoch == b.epochs
         if self.epoch % b.eval_every == 0 or last:
@@ -394,7 +397,7 @@ class DIFFILTrainer:
         if cfg.resume and ckpt.exists():
             self.load_checkpoint(ckpt)
         elif len(self.buffers["target_learner"]) == 0:
-            self._fill_initial_tl()
+            self.fill_initial_target_learner()
         bar = tqdm(total=b.epochs, initial=self.epoch, disable=not cfg.progress, desc=f"DIFF-IL {cfg.scenario.id}")
         t0 = time.time() - self.wall
         while self.epoch < b.epochs:
@@ -430,6 +433,7 @@ class DIFFILTrainer:
             "opt_frame_label": self.opt_frame_label.state_dict(), "opt_sac": self.opt_sac.state_dict(),
             "target_learner": self.buffers["target_learner"].state_dict(), "rng": rng_state(),
             "generator": self.generator.get_state(), "diag_generator": self.diag_generator.get_state(),
+            "recal_generator": self.recal_generator.get_state(),
             "epoch": self.epoch, "env_steps": self.env_steps,
             "wall": self.wall, "eval_returns": torch.tensor(self.eval_returns, dtype=torch.float64),
             "history_json": torch.frombuffer(bytearray(json.dumps(self.history).encode()), dtype=torch.uint8),
@@ -440,7 +444,9 @@ class DIFFILTrainer:
         return atomic_save(self.state_dict(), path)
 
     def load_checkpoint(self, path: str | Path) -> None:
-        ck = safe_load(path, map_location=self.device)
+        # on the CPU: RNG and generator states must be CPU tensors, and B^TL lives on the CPU
+        # (load_state_dict moves model and optimizer tensors to the models' device)
+        ck = safe_load(path, map_location="cpu")
         self.models.load_state_dict(ck["models"])
         self.sac_loss.load_state_dict(ck["sac"])
         for name in ("opt_critic", "opt_generator", "opt_frame_label", "opt_sac"):
@@ -448,8 +454,9 @@ class DIFFILTrainer:
         self.buffers["target_learner"].load_state_dict(ck["target_learner"])
         set_rng_state(ck["rng"])
         self.generator.set_state(ck["generator"])
-        if "diag_generator" in ck:  # checkpoints written before the health diagnostics lack it
-            self.diag_generator.set_state(ck["diag_generator"])
+        for name in ("diag_generator", "recal_generator"):  # absent from older checkpoints
+            if name in ck:
+                getattr(self, name).set_state(ck[name])
         if "final_eval_json" in ck:
             self.final_eval = json.loads(bytes(ck["final_eval_json"].tolist()).decode())
         self.epoch, self.env_steps, self.wall = int(ck["epoch"]), int(ck["env_steps"]), float(ck["wall"])

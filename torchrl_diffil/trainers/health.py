@@ -20,6 +20,8 @@ from contextlib import contextmanager
 import torch
 from torch import nn
 
+from ..objectives import BUFFER_NAMES
+
 __all__ = [
     "reward_distribution",
     "label_means_by_mode",
@@ -98,7 +100,7 @@ def _preserved_buffers(module: nn.Module) -> Iterator[None]:
 
 
 @torch.no_grad()
-def label_means_by_mode(loss, tensordict, buffers: Sequence[str]) -> dict:
+def label_means_by_mode(loss, tensordict) -> dict:
     """Mean ``F_s`` (and ``F_f``) per buffer in both BatchNorm modes, and their largest gap.
 
     ``eval``: running statistics, the mode :class:`~torchrl_diffil.transforms.DIFFILReward`
@@ -109,7 +111,6 @@ def label_means_by_mode(loss, tensordict, buffers: Sequence[str]) -> dict:
     Args:
         loss: a :class:`~torchrl_diffil.objectives.DIFFILLoss`.
         tensordict: one model batch (a sub-tensordict per buffer, as the loss takes).
-        buffers: the buffer names in the batch's row order.
     """
     models = loss.models
     out: dict[str, float] = {}
@@ -126,9 +127,9 @@ def label_means_by_mode(loss, tensordict, buffers: Sequence[str]) -> dict:
                 net.train(mode == "train")
                 p = torch.sigmoid(net(z.float())).flatten()
                 product = p if product is None else product * p
-                for buffer, pb in zip(buffers, p.split(feats.sizes)):
+                for buffer, pb in zip(BUFFER_NAMES, p.split(feats.sizes)):
                     out[f"labels/{name}_{buffer}_{mode}"] = float(pb.mean())
-            for buffer, pb in zip(buffers, product.split(feats.sizes)):
+            for buffer, pb in zip(BUFFER_NAMES, product.split(feats.sizes)):
                 out[f"labels/product_{buffer}_{mode}"] = float(pb.mean())
         for key, v in list(out.items()):
             if key.endswith("_eval"):
@@ -200,6 +201,7 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
 
 
 def is_failure(flag: str) -> bool:
+    """Whether a flag of :func:`health_flags` is a failure (:data:`FAILURES`), not a warning."""
     return flag.startswith(FAILURES)
 
 

@@ -20,10 +20,10 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite
 from torchrl.envs import CatFrames, Compose, Transform, UnsqueezeTransform
 
+from ..modules.networks import SEQ_LEN  # noqa: F401  (re-exported: the frame-sequence length)
+
 __all__ = ["MujocoRender", "frame_sequence", "frame_sequence_transforms", "SEQ_LEN"]
 
-#: Frames per sequence, ``L = 4`` in the paper (section 3.3).
-SEQ_LEN = 4
 
 
 class MujocoRender(Transform):

@@ -205,6 +205,8 @@ class DIFFILReward(Transform):
         The features feed :meth:`rewards_from_features` for bulk relabelling.
         """
         with _inference(self.encoder):
+            if pixels.shape[0] == 0:
+                return pixels.new_zeros((0, self.encoder.feature_dim), dtype=torch.float32)
             return torch.cat([self.encoder(chunk) for chunk in pixels.split(batch_size)])
 
     def rewards_from_features(

@@ -15,4 +15,4 @@ lambda_label_seq_source: 10.0
 lambda_label_seq_target: 1.0e-3
 lambda_label_frame: 10.0
 model_lr: 1.0e-3
-gp_scaled_by_disc: true    # GP inside lambda_disc (main text 4.1). The appendix placement (false) diverged on cs-to-pend: GP 0.5 -> 5.5e5 by epoch 19
+gp_scaled_by_disc: true    # GP inside lambda_disc (main text 4.1): the critics stay near 1-Lipschitz; false = Eq. A.1 / the authors' code, whose critics diverged in the study (docs/stability.md)

@@ -12,8 +12,8 @@ import numpy as np
 import torch
 
 from ..common import BUFFER_COLORS, BUFFER_LABELS
-from ..features import cross_domain_nn_rate, encode_frames, encode_sequences
-from ..plotting import pyplot
+from ..features import cross_domain_nn_rate, encode_sequences
+from ..plotting import figure_factory
 from ..runs import RunAnalysis, learner_rows
 from ..tsne import require_sklearn, tsne
 from ._style import FIGURE_DPI, save
@@ -36,7 +36,7 @@ def plot_tsne(run: RunAnalysis, out: str | Path, *, n_per_buffer: int = 400, per
     not on the embedding).
     """
     require_sklearn()  # before any encoding: a missing extra fails at once
-    plt = pyplot()
+    plt = figure_factory()
     gen = torch.Generator().manual_seed(seed)
     frames, seqs, groups = [], [], []
     counts = {}
@@ -45,7 +45,7 @@ def plot_tsne(run: RunAnalysis, out: str | Path, *, n_per_buffer: int = 400, per
         pool = learner_rows(run) if name == "target_learner" else torch.arange(len(buf))
         idx = pool[torch.randperm(pool.numel(), generator=gen)[:n_per_buffer]]
         td = buf.gather(idx, keys=["pixels", "pixels_seq"])
-        frames.append(encode_frames(run.models, td["pixels"]))
+        frames.append(run.reward.encode_frames(td["pixels"]).float())
         seqs.append(encode_sequences(run.models, td["pixels_seq"]))
         groups += [name] * idx.numel()
         counts[name] = int(idx.numel())

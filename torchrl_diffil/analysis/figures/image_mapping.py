@@ -8,7 +8,7 @@ import torch
 
 from ..episodes import Episode, learner_episode, random_episode
 from ..features import episode_analysis, source_expert_bank
-from ..plotting import pyplot
+from ..plotting import figure_factory
 from ..runs import RunAnalysis
 from ._style import FIGURE_DPI, as_image, save
 
@@ -41,7 +41,7 @@ def plot_image_mapping(run: RunAnalysis, out: str | Path, *, n_frames: int = 8, 
     ``tl_episode`` and ``rollout_steps``) is the TL episode. Returns the mapping: TL steps,
     matched SE rows with their step / episode length, distances.
     """
-    plt = pyplot()
+    plt = figure_factory()
     ep = episode or learner_episode(run, tl_episode, rollout_steps)
     a = episode_analysis(run, ep)
     pick = np.unique(np.linspace(0, len(a["steps"]) - 1, n_frames).round().astype(int))

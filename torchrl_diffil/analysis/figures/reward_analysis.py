@@ -8,7 +8,7 @@ import numpy as np
 
 from ..episodes import Episode, learner_episode, random_episode
 from ..features import episode_analysis
-from ..plotting import pyplot
+from ..plotting import figure_factory
 from ..runs import RunAnalysis
 from ._style import FIGURE_DPI, as_image, save
 
@@ -37,7 +37,7 @@ def plot_reward_analysis(run: RunAnalysis, out: str | Path, *, tl_episode: str =
 
     Returns per-episode summaries (:func:`episode_summary`).
     """
-    plt = pyplot()
+    plt = figure_factory()
     from matplotlib.gridspec import GridSpec
 
     episodes = {"TL": episode or learner_episode(run, tl_episode, rollout_steps), "TR": random_episode(run)}
