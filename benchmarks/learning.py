@@ -6,8 +6,9 @@
     .venv/bin/python benchmarks/learning.py summarize --scenario cs-to-pend
     # the README table from committed results
     .venv/bin/python benchmarks/learning.py table -- cs-to-pend pend-to-cs pend-to-pend
-    # the stability study's table (docs/stability.md)
+    # the stability study's table and figure (docs/stability.md)
     .venv/bin/python benchmarks/learning.py study -- cs-to-pend_combo_s1 pend-to-cs_combo_recal
+    .venv/bin/python benchmarks/learning.py study-plot --scenario cs-to-pend -- cs-to-pend_combo_s1 cs-to-pend_combo_recal_s1
 
 Writes ``benchmarks/results/learning_<scenario>[_<tag>][_s<seed>].json`` (returns per epoch, env steps, wall
 time, config, seed, random-policy and expert returns of the target for reference, how far
@@ -34,7 +35,7 @@ PER_EPOCH_KEYS = (
     "reward/mean", "reward/std", "reward/frac_near_zero", "reward/frac_near_max", "reward/corr_true",
     "labels/max_mode_gap", "labels/product_target_learner_eval", "labels/product_target_learner_train",
     "labels/product_source_expert_eval", "grad_encoder/generator", "grad_encoder/reconstruction",
-    "grad_encoder/consistency", "grad_encoder/label_seq", "health/verdict",
+    "grad_encoder/consistency", "grad_encoder/label_seq", "health/flags", "health/verdict",
 )
 
 
@@ -102,16 +103,25 @@ def cmd_summarize(a, extra):
 
 def cmd_table(a, extra):
     """The README's learning-evidence table from the committed result JSONs (``extra``: names)."""
-    print("| run | epochs done (of 300) | learner env steps | wall time | mean of last 10 eval episodes "
-          "| best epoch return | target random / expert | paper DIFF-IL |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| run | seed | epochs done | learner env steps | wall time | mean of last 10 eval episodes "
+          "| 10-episode mean (epoch) | healthy last 20 epochs | target random / expert | paper DIFF-IL | paper D3IL |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    def fmt(p):
+        return f"{p[0]:.1f} ± {p[1]:.1f}" if p else "—"
+
     for name in extra:
         r = json.loads((RESULTS / f"learning_{name}.json").read_text())
-        refs, paper = r["references"], r["paper"].get("diffil")
+        refs, paper = r["references"], r["paper"]
         ref = f"{refs.get('target random policy', float('nan')):.1f} / {refs.get('target expert', float('nan')):.1f}"
-        print(f"| {name} | {r['epochs_done']} | {r['env_steps']:,} | {r['wall_time_s'] / 60:.0f} min "
-              f"| {r['final_return_last10_mean']:.1f} | {r['best_epoch_return']:.0f} | {ref} "
-              f"| {f'{paper[0]:.1f} ± {paper[1]:.1f}' if paper else '— (sanity run)'} |")
+        fe = r.get("final_eval")
+        final = f"{fe['mean']:.1f} ({fe['epoch']})" if fe else "–"
+        # runs from before the health diagnostics have no health summary
+        health = r.get("health")
+        healthy = "–" if not health or not health.get("flags_all") and health.get("corr_true_last_mean") is None \
+            else ("yes" if health["healthy_last"] else "no")
+        print(f"| {name} | {r['seed']} | {r['epochs_done']} | {r['env_steps']:,} | {r['wall_time_s'] / 60:.0f} min "
+              f"| {r['final_return_last10_mean']:.1f} | {final} "
+              f"| {healthy} | {ref} | {fmt(paper.get('diffil')) if paper else '— (sanity run)'} | {fmt(paper.get('d3il'))} |")
     return 0
 
 
@@ -148,9 +158,36 @@ def cmd_study(a, extra):
     return 0
 
 
+def cmd_study_plot(a, extra):
+    """One figure of the study's runs (``extra``: result names): the running last-10 mean, the
+    sequence critic's estimate and the GP, the correlation of the learned reward with the true
+    one, per epoch. Written to ``benchmarks/results/study_<a.scenario>.png``."""
+    sys.path.insert(0, str(ROOT))
+    from torchrl_diffil.analysis.plotting import figure_factory, save_figure
+
+    fig, axes = figure_factory().subplots(1, 4, figsize=(17, 3.6))
+    panels = (("eval/last10_mean", "last-10 mean return", False), ("model/wasserstein_seq", "W_seq (critic estimate)", True),
+              ("model/gradient_penalty", "gradient penalty", True), ("reward/corr_true", "corr(learned, true reward)", False))
+    for name in extra:
+        r = json.loads((RESULTS / f"learning_{name}.json").read_text())
+        for ax, (key, title, log) in zip(axes, panels):
+            pts = [(x["epoch"], x[key]) for x in r["per_epoch"] if x.get(key) is not None]
+            if pts:
+                ax.plot(*zip(*pts), label=name, lw=1.2)
+            ax.set_title(title, fontsize=9)
+            ax.set_xlabel("epoch")
+            if log:
+                ax.set_yscale("symlog", linthresh=1.0)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    out = save_figure(fig, RESULTS / f"study_{a.scenario}.png")
+    print(out)
+    return 0
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("command", choices=["run", "summarize", "table", "study"])
+    p.add_argument("command", choices=["run", "summarize", "table", "study", "study-plot"])
     p.add_argument("--scenario", default="cs-to-pend")
     p.add_argument("--method", default="diffil")
     p.add_argument("--seed", type=int, default=0)
@@ -161,7 +198,8 @@ def main():
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1:]
     a = p.parse_args(argv)
-    sys.exit({"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table, "study": cmd_study}[a.command](a, extra))
+    sys.exit({"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table, "study": cmd_study,
+              "study-plot": cmd_study_plot}[a.command](a, extra))
 
 
 if __name__ == "__main__":
