@@ -60,3 +60,14 @@ def test_replay_buffer_state_round_trip_resumes_the_same_draws():
     other.sampler.load_state_dict(state["sampler"])
     again = other.sample()
     assert torch.equal(again["pixels_seq"], nxt["pixels_seq"])
+
+
+def test_replay_buffer_dumps_and_loads(tmp_path):
+    rb = frame_replay_buffer(FrameBuffer(capacity=20), batch_size=4, generator=torch.Generator().manual_seed(2))
+    rb.extend(_rows([7, 5]))
+    rb.dumps(tmp_path / "rb")
+    nxt = rb.sample()
+    other = frame_replay_buffer(FrameBuffer(capacity=20), batch_size=4, generator=torch.Generator())
+    other.loads(tmp_path / "rb")
+    assert len(other) == 12
+    assert torch.equal(other.sample()["pixels_seq"], nxt["pixels_seq"])

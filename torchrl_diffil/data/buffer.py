@@ -250,7 +250,20 @@ def transitions_from_rollout(td: TensorDictBase) -> TensorDict:
 # ------------------------------------------------------------------------------------------
 # The same buffer inside torchrl's ReplayBuffer
 # ------------------------------------------------------------------------------------------
-class FrameStorage(Storage):
+class _DumpsStateDict:
+    """torchrl's ``dumps(path)`` / ``loads(path)`` through ``state_dict``: one ``torch.save`` file."""
+
+    _dump_name: str
+
+    def dumps(self, path) -> None:
+        Path(path).mkdir(parents=True, exist_ok=True)
+        torch.save(self.state_dict(), Path(path) / self._dump_name)
+
+    def loads(self, path) -> None:
+        self.load_state_dict(torch.load(Path(path) / self._dump_name, weights_only=True))
+
+
+class FrameStorage(_DumpsStateDict, Storage):
     """A torchrl :class:`~torchrl.data.replay_buffers.Storage` over a :class:`FrameBuffer`.
 
     ``get(index)`` returns :meth:`FrameBuffer.gather`: the rows with their 4-frame
@@ -259,6 +272,8 @@ class FrameStorage(Storage):
     frames). Writes go through :class:`FrameWriter` (FIFO, time order kept). Several storages
     may view one :class:`FrameBuffer`.
     """
+
+    _dump_name = "frame_storage.pt"
 
     def __init__(self, buffer: FrameBuffer, keys=None):
         super().__init__(max_size=buffer.capacity)
@@ -291,12 +306,6 @@ class FrameStorage(Storage):
     def _empty(self) -> None:
         self.buffer.clear()  # in place: other views of the same FrameBuffer stay in sync
 
-    def dumps(self, path) -> None:
-        Path(path).mkdir(parents=True, exist_ok=True)
-        torch.save(self.state_dict(), Path(path) / "frame_storage.pt")
-
-    def loads(self, path) -> None:
-        self.load_state_dict(torch.load(Path(path) / "frame_storage.pt", weights_only=True))
 
 
 class FrameWriter(Writer):
@@ -324,9 +333,11 @@ class FrameWriter(Writer):
         pass
 
 
-class FrameSampler(Sampler):
+class FrameSampler(_DumpsStateDict, Sampler):
     """Uniform row indices drawn from an explicit ``torch.Generator`` (reproducible, and its
     state is part of :meth:`state_dict`); the same draws as :meth:`FrameBuffer.sample_indices`."""
+
+    _dump_name = "frame_sampler.pt"
 
     def __init__(self, generator: torch.Generator | None = None):
         super().__init__()
@@ -345,12 +356,6 @@ class FrameSampler(Sampler):
         if self.generator is not None and "generator" in state_dict:
             self.generator.set_state(state_dict["generator"])
 
-    def dumps(self, path) -> None:
-        Path(path).mkdir(parents=True, exist_ok=True)
-        torch.save(self.state_dict(), Path(path) / "frame_sampler.pt")
-
-    def loads(self, path) -> None:
-        self.load_state_dict(torch.load(Path(path) / "frame_sampler.pt", weights_only=True))
 
 
 def _collate_identity(batch):
