@@ -2,7 +2,6 @@
 that are not ours fail to load cleanly."""
 import pytest
 import torch
-from tensordict import TensorDict
 
 from torchrl_diffil.trainers.common import atomic_save, safe_load
 from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
