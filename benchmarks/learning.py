@@ -11,6 +11,10 @@
     # the stability study's table and figure (docs/stability.md)
     .venv/bin/python benchmarks/learning.py study -- cs-to-pend_combo_s1 pend-to-cs_combo_recal
     .venv/bin/python benchmarks/learning.py study-plot --scenario cs-to-pend -- cs-to-pend_combo_s1 cs-to-pend_combo_recal_s1
+    # one figure per scenario over its runs (seeds, methods)
+    .venv/bin/python benchmarks/learning.py curves --scenario cs-to-pend -- cs-to-pend_stable cs-to-pend_stable_s1
+    # a run stopped before its planned epochs says why (kept by later summaries)
+    .venv/bin/python benchmarks/learning.py summarize --scenario pend-to-pend --tag stable --stopped "same-domain target met; slot freed"
 
 Writes ``benchmarks/results/learning_<scenario>[_<method>][_<tag>][_s<seed>].json`` (the method
 is named unless it is ``diffil``) (returns per epoch, env steps, wall
@@ -94,13 +98,17 @@ def cmd_summarize(a, extra):
         "paper": {k: paper[k] for k in ("diffil", "d3il", a.method) if k in paper},
         "config": m["config"], "machine": {"platform": platform.platform(), "processor": platform.machine()},
     }
+    result = RESULTS / f"learning_{_name(a)}.json"
+    # why a run stopped before its planned epochs: given once, kept by later summaries of the same run
+    previous = json.loads(result.read_text()).get("stop_reason") if result.exists() else None
+    summary["stop_reason"] = a.stopped if a.stopped is not None else previous
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"learning_{_name(a)}.json").write_text(json.dumps(summary, indent=2))
+    result.write_text(json.dumps(summary, indent=2))
     if "diffil" in paper:
         refs["paper DIFF-IL"] = paper["diffil"][0]
     plot_learning_curve(m, RESULTS / f"learning_{_name(a)}.png", refs)
     print(json.dumps({**{k: summary[k] for k in ("scenario", "tag", "seed", "epochs_done", "env_steps", "wall_time_s",
-                                                 "final_return_last10_mean", "best_epoch_return")},
+                                                 "final_return_last10_mean", "best_epoch_return", "stop_reason")},
                       "final_eval": summary["final_eval"], "health": summary["health"]}, indent=1))
     return 0
 
@@ -112,8 +120,8 @@ def cmd_table(a, extra):
 
     print("| run | method | seed | epochs done | learner env steps | wall time | mean of last 10 eval episodes "
           "| 10-episode mean (epoch) | healthy last 20 epochs | target random / expert | paper, this method "
-          "| paper DIFF-IL | paper D3IL |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "| paper DIFF-IL | paper D3IL | run status |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     def fmt(p):
         return f"{p[0]:.1f} ± {p[1]:.1f}" if p else "—"
 
@@ -129,9 +137,11 @@ def cmd_table(a, extra):
             else ("yes" if health["healthy_last"] else "no")
         method = r.get("method", "diffil")
         own = ("= DIFF-IL" if method == "diffil" else fmt(paper.get(method))) if paper else "— (sanity run)"
+        status = "complete" if r.get("complete") else (f"stopped: {r['stop_reason']}" if r.get("stop_reason")
+                                                      else f"{r['epochs_done']} of {r['epochs_planned']} epochs so far")
         print(f"| {name} | {method_label(method)} | {r['seed']} | {r['epochs_done']} | {r['env_steps']:,} "
               f"| {r['wall_time_s'] / 60:.0f} min | {r['final_return_last10_mean']:.1f} | {final} "
-              f"| {healthy} | {ref} | {own} | {fmt(paper.get('diffil')) if paper else '—'} | {fmt(paper.get('d3il'))} |")
+              f"| {healthy} | {ref} | {own} | {fmt(paper.get('diffil')) if paper else '—'} | {fmt(paper.get('d3il'))} | {status} |")
     return 0
 
 
@@ -195,13 +205,49 @@ def cmd_study_plot(a, extra):
     return 0
 
 
+def cmd_curves(a, extra):
+    """The scenario's learning-curve figure from committed result JSONs (``extra``: result names,
+    e.g. both seeds, or each method): per run the evaluation return per epoch (thin) and its running
+    last-10 mean (thick), with the target's random / expert returns and the paper's DIFF-IL number.
+    Written to ``benchmarks/results/curves_<a.scenario>.png``."""
+    sys.path.insert(0, str(ROOT))
+    from torchrl_diffil.analysis.plotting import figure_factory, save_figure
+    from torchrl_diffil.objectives import method_label
+
+    fig, ax = figure_factory().subplots(figsize=(7, 4))
+    refs = {}
+    for i, name in enumerate(extra):
+        r = json.loads((RESULTS / f"learning_{name}.json").read_text())
+        rows = [x for x in r["per_epoch"] if x.get("eval/return") is not None]
+        label = f"{method_label(r.get('method', 'diffil'))}, seed {r['seed']}" + (f" ({r['tag']})" if r.get("tag") else "")
+        ax.plot([x["epoch"] for x in rows], [x["eval/return"] for x in rows], lw=0.6, alpha=0.45, color=f"C{i}")
+        ax.plot([x["epoch"] for x in rows], [x["eval/last10_mean"] for x in rows], lw=2, color=f"C{i}", label=label)
+        finals = [(x["epoch"], x["eval/final_mean"]) for x in r["per_epoch"] if x.get("eval/final_mean") is not None]
+        if finals:
+            ax.plot(*zip(*finals), ls="none", marker="D", ms=4, color=f"C{i}")
+        refs = refs or {**r["references"], **({"paper DIFF-IL": r["paper"]["diffil"][0]} if "diffil" in r["paper"] else {})}
+    for j, (label, value) in enumerate(refs.items()):
+        ax.axhline(value, ls="--", lw=1, color="0.4" if "random" in label else f"C{len(extra) + j}",
+                   label=f"{label}: {value:.1f}")
+    ax.set_xlabel("epoch (1,000 learner env steps each)")
+    ax.set_ylabel("evaluation return (true target reward)")
+    ax.set_title(f"{a.scenario}: evaluation return (thin), last-10 mean (thick), 10-episode means (◆)", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    print(save_figure(fig, RESULTS / f"curves_{a.scenario}.png"))
+    return 0
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("command", choices=["run", "summarize", "table", "study", "study-plot"])
+    p.add_argument("command", choices=["run", "summarize", "table", "study", "study-plot", "curves"])
     p.add_argument("--scenario", default="cs-to-pend")
     p.add_argument("--method", default="diffil")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tag", default="", help="names a variant run (its own run dir and result files)")
+    p.add_argument("--stopped", default=None, metavar="REASON",
+                   help="summarize: why the run was stopped before its planned epochs (kept by later summaries; '' clears)")
     argv = sys.argv[1:]
     extra = []
     if "--" in argv:
@@ -209,7 +255,7 @@ def main():
         argv, extra = argv[:i], argv[i + 1:]
     a = p.parse_args(argv)
     sys.exit({"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table, "study": cmd_study,
-              "study-plot": cmd_study_plot}[a.command](a, extra))
+              "study-plot": cmd_study_plot, "curves": cmd_curves}[a.command](a, extra))
 
 
 if __name__ == "__main__":

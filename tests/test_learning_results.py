@@ -1,0 +1,61 @@
+"""The learning-evidence script's summaries: a stop reason survives re-summarising, the README
+table says each run's status, and the per-scenario figure is written."""
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture()
+def learning(tmp_path, monkeypatch):
+    spec = importlib.util.spec_from_file_location("learning_bench", ROOT / "benchmarks" / "learning.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod, "RESULTS", tmp_path / "results")
+    monkeypatch.setattr(mod, "run_dir", lambda scenario, method, seed, tag="": tmp_path / "run" / f"seed{seed}")
+    return mod
+
+
+def _metrics(epochs: int, planned: int = 300) -> dict:
+    history = [{"epoch": e, "env_steps": 1000 * e, "eval/return": float(10 * e), "eval/last10_mean": float(5 * e),
+                "health/verdict": "healthy", "health/flags": []} for e in range(1, epochs + 1)]
+    history[-1]["eval/final_mean"] = 42.0
+    return {"scenario": "pend-to-pend", "method": "diffil", "seed": 0, "epochs_done": epochs, "epochs_planned": planned,
+            "env_steps": 1000 * epochs, "wall_time_s": 60.0 * epochs, "final_return_last10_mean": 5.0 * epochs,
+            "final_eval": {"mean": 42.0, "epoch": epochs}, "history": history, "eval_returns": [10.0 * e for e in
+                                                                                                  range(1, epochs + 1)],
+            "config": {}}
+
+
+def _summarize(learning, tmp_path, epochs, *flags):
+    (tmp_path / "run" / "seed0").mkdir(parents=True, exist_ok=True)
+    (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(_metrics(epochs)))
+    a = learning.argparse.Namespace(scenario="pend-to-pend", method="diffil", seed=0, tag="t", stopped=None)
+    for f in flags:
+        a.stopped = f
+    assert learning.cmd_summarize(a, []) == 0
+    return json.loads((tmp_path / "results" / "learning_pend-to-pend_t.json").read_text())
+
+
+def test_stop_reason_is_kept_and_shown(learning, tmp_path, capsys):
+    assert _summarize(learning, tmp_path, 3)["stop_reason"] is None
+    assert _summarize(learning, tmp_path, 4, "target met")["stop_reason"] == "target met"
+    # a later summary without --stopped keeps the reason; an empty one clears it
+    assert _summarize(learning, tmp_path, 4)["stop_reason"] == "target met"
+    capsys.readouterr()
+    learning.cmd_table(None, ["pend-to-pend_t"])
+    row = capsys.readouterr().out.strip().splitlines()[-1]
+    assert row.startswith("| pend-to-pend_t |") and row.endswith("| stopped: target met |")
+    assert _summarize(learning, tmp_path, 5, "")["stop_reason"] == ""
+    learning.cmd_table(None, ["pend-to-pend_t"])
+    assert capsys.readouterr().out.strip().endswith("| 5 of 300 epochs so far |")
+
+
+def test_curves_figure(learning, tmp_path):
+    _summarize(learning, tmp_path, 6)
+    a = learning.argparse.Namespace(scenario="pend-to-pend")
+    assert learning.cmd_curves(a, ["pend-to-pend_t"]) == 0
+    assert (tmp_path / "results" / "curves_pend-to-pend.png").stat().st_size > 1000
