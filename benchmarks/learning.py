@@ -42,7 +42,8 @@ PER_EPOCH_KEYS = (
     "reward/mean", "reward/std", "reward/frac_near_zero", "reward/frac_near_max", "reward/corr_true",
     "labels/max_mode_gap", "labels/product_target_learner_eval", "labels/product_target_learner_train",
     "labels/product_source_expert_eval", "grad_encoder/generator", "grad_encoder/reconstruction",
-    "grad_encoder/consistency", "grad_encoder/label_seq", "health/flags", "health/verdict",
+    "grad_encoder/consistency", "grad_encoder/label_seq", "features/frame_std", "features/seq_std",
+    "features/frame_gap_se_tl", "features/seq_gap_se_tl", "health/flags", "health/verdict",
 )
 
 

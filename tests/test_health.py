@@ -1,5 +1,6 @@
 """Run-health diagnostics: reward distribution, label modes, encoder gradients, verdicts."""
 import math
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -10,6 +11,7 @@ from torchrl_diffil.modules.networks import LabelNet
 from torchrl_diffil.objectives import DIFFILLoss
 from torchrl_diffil.trainers.health import (
     encoder_gradient_norms,
+    feature_scale,
     health_flags,
     health_summary,
     is_failure,
@@ -134,6 +136,32 @@ def test_label_means_by_mode_see_recalibrated_statistics():
     models.label_seq.set_batchnorm_statistics(feats.seq)
     models.label_frame.set_batchnorm_statistics(feats.frame)
     assert label_means_by_mode(loss, td)["labels/max_mode_gap"] < 0.02
+
+
+def test_feature_scale_on_known_features(monkeypatch):
+    models, loss = _models_and_loss()
+    # one feature dimension, two rows per buffer (SE, SR, TR, TL): +1, 0, 0, -1
+    z = torch.tensor([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0, -1.0]).unsqueeze(-1)
+    monkeypatch.setattr(loss, "encode", lambda td: SimpleNamespace(frame=z, seq=2 * z, sizes=(2, 2, 2, 2)))
+    out = feature_scale(loss, None)
+    std = math.sqrt(4 / 7)  # unbiased
+    assert out["features/frame_std"] == pytest.approx(std) and out["features/seq_std"] == pytest.approx(2 * std)
+    assert out["features/frame_norm"] == pytest.approx(0.5)
+    # the SE-TL gap in units of the spread does not change with the features' scale
+    assert out["features/frame_gap_se_tl"] == pytest.approx(math.sqrt(7))
+    assert out["features/seq_gap_se_tl"] == pytest.approx(math.sqrt(7))
+
+
+def test_feature_scale_leaves_the_models_as_they_were():
+    models, loss = _models_and_loss()
+    td = diffil_batch(b=4)
+    models.train()
+    before = {k: v.clone() for k, v in models.state_dict().items()}
+    out = feature_scale(loss, td)
+    assert all(math.isfinite(v) and v >= 0 for v in out.values())
+    assert models.training
+    for k, v in models.state_dict().items():
+        assert torch.equal(v, before[k]), k
 
 
 def test_encoder_gradient_norms_one_per_encoder_side_term():

@@ -26,6 +26,7 @@ __all__ = [
     "reward_distribution",
     "label_means_by_mode",
     "encoder_gradient_norms",
+    "feature_scale",
     "health_flags",
     "health_summary",
     "is_failure",
@@ -139,6 +140,33 @@ def label_means_by_mode(loss, tensordict) -> dict:
             if key.endswith("_eval"):
                 gap = max(gap, abs(v - out[key[: -len("_eval")] + "_train"]))
         out["labels/max_mode_gap"] = gap
+    return out
+
+
+@torch.no_grad()
+def feature_scale(loss, tensordict) -> dict:
+    """Spread of the encoder's features and the gap between the domains' means, per feature kind.
+
+    ``features/<kind>_std``: mean over dimensions of the batch standard deviation of the four
+    buffers' features together (what the critics' input BatchNorm divides by in training mode);
+    ``features/<kind>_norm``: their mean L2 norm; ``features/<kind>_gap_se_tl``: the distance
+    between the ``B^SE`` and ``B^TL`` feature means in units of that spread. A spread that shrinks
+    while the gap holds makes the BatchNorm'd critics steeper in the raw features, which is one
+    reading of a gradient penalty that creeps up before a critic diverges (docs/stability.md).
+    """
+    models = loss.models
+    with _preserved_buffers(models):
+        models.eval()  # the encoder has no BatchNorm: its features do not depend on the mode
+        feats = loss.encode(tensordict)
+    out = {}
+    names = list(BUFFER_NAMES)
+    for kind, z in (("frame", feats.frame.float()), ("seq", feats.seq.float())):
+        std = z.std(dim=0).mean().clamp_min(1e-12)
+        parts = dict(zip(names, z.split(feats.sizes)))
+        gap = (parts["source_expert"].mean(0) - parts["target_learner"].mean(0)).norm()
+        out[f"features/{kind}_std"] = float(std)
+        out[f"features/{kind}_norm"] = float(z.norm(dim=-1).mean())
+        out[f"features/{kind}_gap_se_tl"] = float(gap / std)
     return out
 
 

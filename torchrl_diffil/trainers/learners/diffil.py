@@ -12,7 +12,7 @@ from ...modules import DIFFILModels, make_diffil_models
 from ...objectives import DIFFILLoss
 from ...transforms import DIFFILReward
 from ..common import adam
-from ..health import encoder_gradient_norms, label_means_by_mode
+from ..health import encoder_gradient_norms, feature_scale, label_means_by_mode
 from .base import ImitationLearner, LossCheck, step_optimizers
 
 __all__ = ["DIFFILLearner", "build_models_and_losses"]
@@ -100,10 +100,11 @@ class DIFFILLearner(ImitationLearner):
         return relabel_frame_buffer(buffer, self.reward, device=self.device, autocast=self.autocast())
 
     def diagnostics(self, batch, epoch: int) -> dict:
-        """Label means in both BatchNorm modes; every ``health_grad_every`` epochs (and at the
-        first) the gradient each loss term sends into the encoder."""
+        """Label means in both BatchNorm modes, the features' spread; every ``health_grad_every``
+        epochs (and at the first) the gradient each loss term sends into the encoder."""
         with self.autocast():
             row = label_means_by_mode(self.loss, batch)
+            row.update(feature_scale(self.loss, batch))
             k = self.cfg.health_grad_every
             if k and (epoch == 1 or epoch % k == 0):
                 row.update(encoder_gradient_norms(self.loss, batch))
