@@ -1,0 +1,100 @@
+"""Does a DIFF-IL run's learned reward rank the target task's own expert above random behaviour?
+
+An evaluation-only check of a checkpoint (nothing trains): the run's reward transform scores
+whole episodes of the *target* expert dataset (collected with the target's shipped expert, a
+policy the learner never sees), of the target random dataset ``B^TR`` and of the learner's own
+newest episodes in ``B^TL``. ``reward/corr_true`` on ``B^TL`` cannot separate "the reward is
+uninformative" from "the learner never reached the states it would reward": this can.
+
+    .venv/bin/python benchmarks/reward_check.py runs/learning/pend-to-cs/diffil_stable/seed0 --name pend-to-cs_stable
+
+Writes ``benchmarks/results/reward_check_<name>.json``: per group the mean learned reward per
+step, the mean learned and true episode returns; the share of (expert, random) episode pairs
+whose learned reward per step is ordered as their true reward per step (0.5: no better than
+chance; per step because random episodes are shorter); and the rank correlation of the learned
+with the true reward per step over all scored episodes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
+
+use_recipe_defaults()  # before the env modules import mujoco
+
+
+def _ranks(x):
+    import numpy as np
+
+    order = np.argsort(x, kind="stable")
+    r = np.empty(len(x))
+    r[order] = np.arange(len(x))
+    return r
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir")
+    p.add_argument("--name", required=True, help="result name: benchmarks/results/reward_check_<name>.json")
+    p.add_argument("--episodes", type=int, default=10, help="complete episodes scored per group (default 10)")
+    p.add_argument("--threads", type=int, default=1)
+    a = p.parse_args(argv)
+    import numpy as np
+    import torch
+
+    from torchrl_diffil.analysis.episodes import buffer_episodes
+    from torchrl_diffil.analysis.features import episode_analysis
+    from torchrl_diffil.analysis.runs import learner_rows, load_run
+    from torchrl_diffil.data.datasets import load_or_build_dataset
+    from torchrl_diffil.trainers.imitation import run_image_size
+
+    torch.set_num_threads(a.threads)
+    run = load_run(a.run_dir)
+    cfg, s = run.cfg, run.cfg.scenario
+    expert = load_or_build_dataset(s.target, "expert", size=cfg.budget.dataset_size, seed=cfg.seed,
+                                   image_size=run_image_size(cfg), data_dir=cfg.data_dir, shifts=s.target_shifts)
+    groups = {
+        "target_expert": [e for e in buffer_episodes(expert) if e.complete][: a.episodes],
+        "target_random": [e for e in buffer_episodes(run.buffers["target_random"]) if e.complete][: a.episodes],
+        "target_learner": [e for e in buffer_episodes(run.buffers["target_learner"], learner_rows(run))
+                           if e.complete][-a.episodes:],
+    }
+    out = {"run_dir": str(Path(a.run_dir)), "scenario": s.id, "seed": cfg.seed, "epoch": run.epoch, "groups": {}}
+    scored = {}
+    for name, episodes in groups.items():
+        rows = [episode_analysis(run, e) for e in episodes]
+        learned = np.array([r["reward"].sum() for r in rows])
+        true = np.array([r["true_reward"].sum() for r in rows])
+        steps = sum(len(r["reward"]) for r in rows)
+        scored[name] = (np.array([r["reward"].mean() for r in rows]), np.array([r["true_reward"].mean() for r in rows]))
+        out["groups"][name] = {
+            "episodes": len(rows), "mean_length": steps / max(len(rows), 1),
+            "learned_reward_per_step": float(learned.sum() / max(steps, 1)),
+            "true_reward_per_step": float(true.sum() / max(steps, 1)),
+            "learned_return_mean": float(learned.mean()) if len(rows) else None,
+            "true_return_mean": float(true.mean()) if len(rows) else None,
+        }
+    le, te = scored["target_expert"]
+    lr, tr = scored["target_random"]
+    # pairs the true reward per step orders (expert above random): the share the learned one orders alike
+    pairs = [(i, j) for i in range(len(le)) for j in range(len(lr)) if te[i] != tr[j]]
+    agree = [np.sign(le[i] - lr[j]) == np.sign(te[i] - tr[j]) for i, j in pairs]
+    out["expert_vs_random_pairs_ordered"] = float(np.mean(agree)) if agree else None
+    learned_all = np.concatenate([v[0] for v in scored.values()])
+    true_all = np.concatenate([v[1] for v in scored.values()])
+    out["rank_correlation_all_episodes"] = float(np.corrcoef(_ranks(learned_all), _ranks(true_all))[0, 1]) \
+        if len(learned_all) > 2 and true_all.std() > 0 else None
+    path = ROOT / "benchmarks" / "results" / f"reward_check_{a.name}.json"
+    path.write_text(json.dumps(out, indent=2))
+    print(json.dumps(out, indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    main()
