@@ -13,6 +13,8 @@
     .venv/bin/python benchmarks/learning.py study-plot --scenario cs-to-pend -- cs-to-pend_combo_s1 cs-to-pend_combo_recal_s1
     # one figure per scenario over its runs (seeds, methods)
     .venv/bin/python benchmarks/learning.py curves --scenario cs-to-pend -- cs-to-pend_stable cs-to-pend_stable_s1
+    # a user scenario from a config directory outside the package (hydra's flags go through)
+    .venv/bin/python benchmarks/learning.py run --scenario pend-to-pend_brg --tag stable -- --config-dir benchmarks/scenarios budget=paper
     # a run stopped before its planned epochs says why (kept by later summaries)
     .venv/bin/python benchmarks/learning.py summarize --scenario pend-to-pend --tag stable --stopped "same-domain target met; slot freed"
 
@@ -56,10 +58,26 @@ def _name(a) -> str:
     return a.scenario + method + (f"_{a.tag}" if a.tag else "") + (f"_s{a.seed}" if a.seed else "")
 
 
+def _split_hydra_options(extra: list[str]) -> tuple[list[str], list[str]]:
+    """``(options, overrides)``: hydra's own flags (``--config-dir X``, ``-cd=X``) must come before
+    the overrides, or its parser takes the overrides after them for unknown arguments."""
+    options, overrides, i = [], [], 0
+    while i < len(extra):
+        tok = extra[i]
+        if tok.startswith("-") and "=" not in tok and i + 1 < len(extra):
+            options += extra[i:i + 2]
+            i += 2
+            continue
+        (options if tok.startswith("-") else overrides).append(tok)
+        i += 1
+    return options, overrides
+
+
 def cmd_run(a, extra):
     out = run_dir(a.scenario, a.method, a.seed, a.tag)
-    args = [sys.executable, str(ROOT / "recipes" / "diffil.py"), f"scenario={a.scenario}", f"method={a.method}",
-            f"seed={a.seed}", f"out_dir={out}", *extra]
+    options, overrides = _split_hydra_options(extra)
+    args = [sys.executable, str(ROOT / "recipes" / "diffil.py"), *options, f"scenario={a.scenario}",
+            f"method={a.method}", f"seed={a.seed}", f"out_dir={out}", *overrides]
     if (out / "checkpoint.pt").exists():
         args.append("resume=true")
     return subprocess.call(args, cwd=ROOT)

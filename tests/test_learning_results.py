@@ -59,3 +59,10 @@ def test_curves_figure(learning, tmp_path):
     a = learning.argparse.Namespace(scenario="pend-to-pend")
     assert learning.cmd_curves(a, ["pend-to-pend_t"]) == 0
     assert (tmp_path / "results" / "curves_pend-to-pend.png").stat().st_size > 1000
+
+
+def test_hydra_options_go_before_the_overrides(learning):
+    options, overrides = learning._split_hydra_options(
+        ["budget=paper", "--config-dir", "my/conf", "seed=1", "-cd=other", "bf16=true"])
+    assert options == ["--config-dir", "my/conf", "-cd=other"]
+    assert overrides == ["budget=paper", "seed=1", "bf16=true"]
