@@ -239,6 +239,8 @@ def cmd_curves(a, extra):
         r = json.loads((RESULTS / f"learning_{name}.json").read_text())
         rows = [x for x in r["per_epoch"] if x.get("eval/return") is not None]
         label = f"{method_label(r.get('method', 'diffil'))}, seed {r['seed']}" + (f" ({r['tag']})" if r.get("tag") else "")
+        if r["scenario"] != a.scenario:  # e.g. a shifted variant of the scenario beside it
+            label = f"{r['scenario']}: {label}"
         ax.plot([x["epoch"] for x in rows], [x["eval/return"] for x in rows], lw=0.6, alpha=0.45, color=f"C{i}")
         ax.plot([x["epoch"] for x in rows], [x["eval/last10_mean"] for x in rows], lw=2, color=f"C{i}", label=label)
         finals = [(x["epoch"], x["eval/final_mean"]) for x in r["per_epoch"] if x.get("eval/final_mean") is not None]
