@@ -29,15 +29,6 @@ from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
 use_recipe_defaults()  # before the env modules import mujoco
 
 
-def _ranks(x):
-    import numpy as np
-
-    order = np.argsort(x, kind="stable")
-    r = np.empty(len(x))
-    r[order] = np.arange(len(x))
-    return r
-
-
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir")
@@ -47,6 +38,7 @@ def main(argv=None) -> dict:
     a = p.parse_args(argv)
     import numpy as np
     import torch
+    from scipy.stats import spearmanr  # scipy comes with POT (method=gwil's dependency)
 
     from torchrl_diffil.analysis.episodes import buffer_episodes
     from torchrl_diffil.analysis.features import episode_analysis
@@ -88,7 +80,7 @@ def main(argv=None) -> dict:
     out["expert_vs_random_pairs_ordered"] = float(np.mean(agree)) if agree else None
     learned_all = np.concatenate([v[0] for v in scored.values()])
     true_all = np.concatenate([v[1] for v in scored.values()])
-    out["rank_correlation_all_episodes"] = float(np.corrcoef(_ranks(learned_all), _ranks(true_all))[0, 1]) \
+    out["rank_correlation_all_episodes"] = float(spearmanr(learned_all, true_all).statistic) \
         if len(learned_all) > 2 and true_all.std() > 0 else None
     path = ROOT / "benchmarks" / "results" / f"reward_check_{a.name}.json"
     path.write_text(json.dumps(out, indent=2))
