@@ -259,7 +259,7 @@ def test_one_epoch_of_the_trainer(tmp_path, data_dir):
     cfg = DIFFILRunConfig(
         scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5,
                                 model_batch_size=8, rl_train_num=5),
-        budget=BudgetConfig(name="smoke", epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
+        budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
                             env_steps_per_epoch=50, eval_episodes=1, final_eval_episodes=1),
         method="d3il", out_dir=str(tmp_path / "run"), data_dir=str(data_dir), progress=False, rl_batch_size=32,
         threads_model=1, d3il=D3ILConfig(feature_steps=3, feature_batch_size=4))

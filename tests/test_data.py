@@ -137,6 +137,10 @@ def test_fifo_wraps_and_clamps_to_oldest():
     assert seq[0] == [3, 3, 3, 3]   # t=3 but t=0..2 were overwritten: clamp, never read new rows
     assert seq[1] == [3, 3, 4, 5]
     assert seq[2] == [5, 6, 7, 8]
+    # the newest rows in time order, across the wrap
+    assert buf.data["pixels"][buf.newest_rows(4), 0, 0, 0].tolist() == [5, 6, 7, 8]
+    assert buf.data["pixels"][buf.newest_rows(), 0, 0, 0].tolist() == [3, 4, 5, 6, 7, 8]
+    assert buf.newest_rows(99).numel() == 6
     state = buf.state_dict()
     other = FrameBuffer(capacity=6)
     other.load_state_dict(state)

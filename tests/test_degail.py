@@ -272,7 +272,7 @@ def test_one_epoch_of_the_real_trainer(tmp_path, data_dir):
     cfg = DIFFILRunConfig(
         scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5, model_batch_size=8,
                                 rl_train_num=5),
-        budget=BudgetConfig(name="smoke", epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
+        budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
                             env_steps_per_epoch=50, eval_episodes=1, final_eval_episodes=1),
         method="degail", out_dir=str(tmp_path / "run"), data_dir=str(data_dir), progress=False, rl_batch_size=32)
     cfg.degail.mi_adapt_every = 2

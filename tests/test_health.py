@@ -17,6 +17,7 @@ from torchrl_diffil.trainers.health import (
     is_failure,
     label_means_by_mode,
     reward_distribution,
+    reward_exploitation,
 )
 
 EPS = 1e-12
@@ -56,6 +57,30 @@ def test_health_flags_name_each_problem(change, flag):
     assert health_flags(_healthy_row(), []) == []
     flags = health_flags({**_healthy_row(), **change}, [])
     assert len(flags) == 1 and flags[0].startswith(flag)
+
+
+def test_reward_exploitation_on_known_rewards():
+    """The pend-to-cs failure shape (learner rewarded above the target expert, far below it in
+    true reward) is a failure; a learner that matches the expert in both is healthy."""
+    ones = torch.ones(4)
+    out = reward_exploitation(1.3 * ones, 0.1 * ones, 0.2 * ones, 0.8 * ones, true_random=0.0)
+    assert out["reward/learner_per_step"] == pytest.approx(1.3)
+    assert out["reward/expert_per_step"] == pytest.approx(0.2)
+    assert out["reward/true_progress"] == pytest.approx(0.125)
+    flags = health_flags({**_healthy_row(), **out}, [])
+    assert len(flags) == 1 and flags[0].startswith("reward exploited") and is_failure(flags[0])
+    # rewarded like the expert and close to it in true reward (cs-to-pend at epoch 150)
+    near = reward_exploitation(1.85 * ones, 0.83 * ones, 1.83 * ones, 0.85 * ones, true_random=0.0)
+    assert health_flags({**_healthy_row(), **near}, []) == []
+    # low true reward but rewarded below the expert: the reward is not exploited (yet)
+    behind = reward_exploitation(0.09 * ones, 0.05 * ones, 0.2 * ones, 0.8 * ones, true_random=0.0)
+    assert health_flags({**_healthy_row(), **behind}, []) == []
+    # negative true rewards (the reachers): progress is measured from B^TR's level
+    reach = reward_exploitation(ones, -0.2 * ones, 0.5 * ones, -0.04 * ones, true_random=-0.22)
+    assert reach["reward/true_progress"] == pytest.approx(0.02 / 0.18)
+    # an expert no better than random gives no scale: no progress, no flag
+    flat = reward_exploitation(ones, ones, 0.5 * ones, ones, true_random=1.0)
+    assert flat["reward/true_progress"] is None and health_flags({**_healthy_row(), **flat}, []) == []
 
 
 def test_an_undefined_correlation_is_no_flag():
@@ -182,25 +207,27 @@ def test_encoder_gradient_norms_one_per_encoder_side_term():
     assert out["grad_encoder/reconstruction"] == pytest.approx(expected, rel=1e-4)
 
 
-def _tiny_trainer(tmp_path, data_dir, name, **kw):
+def _tiny_trainer(tmp_path, data_dir, name, epochs=1, health_expert_steps=300, **kw):
     from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
     from torchrl_diffil.trainers.imitation import ImitationTrainer
 
     cfg = DIFFILRunConfig(
         scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5,
                                 model_batch_size=8, rl_train_num=5),
-        budget=BudgetConfig(name="smoke", epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
-                            env_steps_per_epoch=50, eval_episodes=1, final_eval_episodes=1),
+        budget=BudgetConfig(name="smoke", health_expert_steps=health_expert_steps, epochs=epochs, dataset_size=300,
+                            tl_buffer_size=1000, tl_init_size=200, env_steps_per_epoch=50, eval_episodes=1,
+                            final_eval_episodes=1),
         out_dir=str(tmp_path / name), data_dir=str(data_dir), progress=False, rl_batch_size=32, **kw)
     return ImitationTrainer(cfg, cfg.out_dir)
 
 
 def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
-    """The same epoch with the encoder-gradient diagnostic on and off, and with the other
-    diagnostics run twice: the models and SAC end bit-identical."""
+    """Two epochs with the encoder-gradient diagnostic and the target-expert check on and off,
+    and with the other diagnostics run an extra time: the models and SAC end bit-identical."""
     runs = {}
     for name, every, extra in (("off", 0, False), ("on", 1, True)):
-        trainer = _tiny_trainer(tmp_path, data_dir, name, health_grad_every=every)
+        trainer = _tiny_trainer(tmp_path, data_dir, name, health_grad_every=every, epochs=2,
+                                health_expert_steps=300 if extra else 0)
         if extra:  # the label/reward diagnostics an extra time, before the real epoch
             trainer.fill_initial_target_learner()
             trainer.health(torch.zeros(len(trainer.buffers["target_learner"]), 1))
@@ -208,6 +235,12 @@ def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
         runs[name] = trainer
     assert "grad_encoder/reconstruction" in runs["on"].history[0]
     assert "grad_encoder/reconstruction" not in runs["off"].history[0]
+    # the target-expert check from the first epoch with learner rows in B^TL
+    assert "reward/expert_per_step" not in runs["on"].history[0]
+    on = runs["on"].history[1]
+    assert math.isfinite(on["reward/learner_per_step"]) and math.isfinite(on["reward/expert_per_step"])
+    assert on["reward/true_progress"] is not None
+    assert "reward/expert_per_step" not in runs["off"].history[1]
     for a, b in ((runs["off"].learner.models, runs["on"].learner.models), (runs["off"].sac_loss, runs["on"].sac_loss)):
         for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
             assert torch.equal(va, vb), k

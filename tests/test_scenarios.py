@@ -90,7 +90,7 @@ def test_the_learner_env_and_its_initial_buffer_see_the_target_shift(tmp_path, d
     from torchrl_diffil.transforms import ColourPermute
 
     cfg = DIFFILRunConfig(scenario=ScenarioConfig(**SHIFTED), method="oracle_sac", data_dir=str(data_dir),
-                          budget=BudgetConfig(name="smoke", epochs=1, dataset_size=300, tl_buffer_size=1000,
+                          budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=1, dataset_size=300, tl_buffer_size=1000,
                                               tl_init_size=50), out_dir=str(tmp_path / "run"), progress=False)
     trainer = ImitationTrainer(validate(cfg), cfg.out_dir)
     assert find_transform(trainer.env, ColourPermute).order == "brg"

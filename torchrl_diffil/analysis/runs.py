@@ -157,7 +157,7 @@ def load_run(run_dir: str | Path, *, checkpoint: str | Path | None = None, data_
 
 def time_ordered_rows(buf: FrameBuffer) -> torch.Tensor:
     """Storage rows of ``buf``, oldest first (a FIFO that wrapped starts at its cursor)."""
-    return (buf.oldest + torch.arange(len(buf))) % buf.capacity
+    return buf.newest_rows()
 
 
 def learner_rows(run: RunAnalysis) -> torch.Tensor:

@@ -101,6 +101,13 @@ class FrameBuffer:
         return self._cursor if self._size == self.capacity else 0
 
     # -- reading -----------------------------------------------------------------------------
+    def newest_rows(self, n: int | None = None) -> torch.Tensor:
+        """Storage rows of the newest ``n`` rows (default: all), oldest first (a FIFO that
+        wrapped starts at its cursor)."""
+        size = self._size
+        n = size if n is None else min(n, size)
+        return (self.oldest + torch.arange(size - n, size)) % self.capacity
+
     def sample_indices(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         if self._size == 0:
             raise RuntimeError("cannot sample from an empty FrameBuffer")

@@ -107,6 +107,7 @@ class BudgetConfig:
     eval_episodes: int = 2
     final_eval_every: int = 6
     final_eval_episodes: int = 10
+    health_expert_steps: int = 1_000
 
 
 @dataclass
@@ -199,7 +200,12 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
             _fail("scenario.rl_train_num", v, "must be >= 0")
     for f in fields(BudgetConfig):
         v = getattr(b, f.name)
-        if f.name != "name" and (v <= 0 if f.name != "tl_init_size" else v < 0):
+        if f.name == "name":
+            continue
+        if f.name in ("tl_init_size", "health_expert_steps"):
+            if v < 0:
+                _fail(f"budget.{f.name}", v, "must be >= 0 (0: none)")
+        elif v <= 0:
             _fail(f"budget.{f.name}", v, "must be positive")
     if b.tl_init_size > b.tl_buffer_size:
         _fail("budget.tl_init_size", b.tl_init_size, f"exceeds budget.tl_buffer_size = {b.tl_buffer_size}")

@@ -27,6 +27,7 @@ __all__ = [
     "label_means_by_mode",
     "encoder_gradient_norms",
     "feature_scale",
+    "reward_exploitation",
     "health_flags",
     "health_summary",
     "is_failure",
@@ -53,11 +54,14 @@ CRITIC_GROWTH = 3.0
 CRITIC_WINDOW = 10
 #: a correlation with the true reward below this is flagged (a warning, not a failure)
 CORRELATION_MIN = 0.05
+#: a learner rewarded above the target expert while below this share of the way from random to
+#: the expert in true reward is exploiting the learned reward
+EXPLOIT_PROGRESS = 0.5
 
 #: flag prefixes that mean the run is unhealthy. The rest are warnings: a gradient penalty held
 #: above GP_LIMIT (a critic steeper than 1-Lipschitz, as Eq. A.1's placement with a large
 #: lambda_disc allows) is reported but is a failure only once it keeps growing ("critic diverging")
-FAILURES = ("critic diverging", "reward saturated", "reward constant", "label modes disagree")
+FAILURES = ("critic diverging", "reward saturated", "reward constant", "label modes disagree", "reward exploited")
 
 
 def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None, reward_max: float | None) -> dict:
@@ -87,6 +91,27 @@ def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None
         if denom > 0:
             out["reward/corr_true"] = float((rc * tc).sum()) / denom
     return out
+
+
+def reward_exploitation(learned_learner: torch.Tensor, true_learner: torch.Tensor, learned_expert: torch.Tensor,
+                        true_expert: torch.Tensor, true_random: float) -> dict:
+    """Does the learned reward rank the learner above the target task's own expert while the
+    true reward ranks it far below? (Evaluation only: the target expert's rows and every true
+    reward are never trained on.)
+
+    ``reward/learner_per_step`` and ``reward/expert_per_step``: mean learned reward of the
+    learner's newest ``B^TL`` rows and of the target expert's rows; ``reward/true_progress``:
+    where the learner's mean true reward per step lies between ``B^TR``'s (``true_random``, 0)
+    and the expert's (1). A healthy reward cannot be raised above the expert's by behaviour the
+    true reward scores low; ``docs/stability.md`` shows the pend-to-cs runs this separates.
+    """
+    t_l, t_e = float(true_learner.double().mean()), float(true_expert.double().mean())
+    span = t_e - true_random
+    return {
+        "reward/learner_per_step": float(learned_learner.double().mean()),
+        "reward/expert_per_step": float(learned_expert.double().mean()),
+        "reward/true_progress": (t_l - true_random) / span if abs(span) > 1e-12 else None,
+    }
 
 
 @contextmanager
@@ -205,7 +230,8 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     grew fast ("critic diverging"), most
     ``B^TL`` rewards at one end of their range ("reward saturated ..."), a constant reward,
     label nets that read differently in the reward's and the losses' BatchNorm mode ("label
-    modes disagree"). Warnings: a gradient penalty far above its target ("critic
+    modes disagree"), a learner rewarded above the target expert while far below it in true
+    reward (:func:`reward_exploitation`: "reward exploited"). Warnings: a gradient penalty far above its target ("critic
     unconstrained"), a reward uncorrelated with the true reward.
     """
     flags = []
@@ -232,6 +258,10 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     gap = row.get("labels/max_mode_gap")
     if gap is not None and gap > MODE_GAP_LIMIT:
         flags.append(f"label modes disagree (gap {gap:.2f})")
+    learner, expert, progress = (row.get(f"reward/{k}") for k in ("learner_per_step", "expert_per_step", "true_progress"))
+    if None not in (learner, expert, progress) and learner > expert and progress < EXPLOIT_PROGRESS:
+        flags.append(f"reward exploited (learner {learner:.3g}/step vs target expert {expert:.3g}, "
+                     f"at {progress:.0%} of the expert's true reward)")
     # undefined (None) when a reward is constant: a constant learned reward is flagged above, and a
     # constant true reward (ip's alive bonus) leaves nothing to correlate with
     corr = row.get("reward/corr_true")

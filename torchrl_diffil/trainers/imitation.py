@@ -47,7 +47,7 @@ from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
 from ..objectives import BUFFER_NAMES
 from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
 from .config import DIFFILRunConfig
-from .health import health_flags, health_summary, is_failure, reward_distribution
+from .health import health_flags, health_summary, is_failure, reward_distribution, reward_exploitation
 from .learners import ImitationLearner, learner_class
 
 __all__ = ["ImitationTrainer", "NonFiniteError", "load_static_datasets", "run_image_size"]
@@ -76,17 +76,19 @@ def run_image_size(cfg: DIFFILRunConfig) -> int:
 
 
 _STATIC = {"source_expert": ("source", "expert"), "source_random": ("source", "random"),
-           "target_random": ("target", "random")}
+           "target_random": ("target", "random"),
+           # evaluation only (the "reward exploited" health check): no method ever trains on it
+           "target_expert": ("target", "expert")}
 
 
 def load_static_datasets(cfg: DIFFILRunConfig, *, data_dir=None, progress: bool = True,
-                         names=tuple(_STATIC)) -> dict[str, FrameBuffer]:
+                         names=BUFFER_NAMES[:3], size: int | None = None) -> dict[str, FrameBuffer]:
     """The static datasets ``names`` of a run (default ``B^SE``, ``B^SR``, ``B^TR``, paper
-    B.1), each rendered with its domain's visual shifts, built once and cached (``data_dir``
-    defaults to the run's own ``data_dir``)."""
+    B.1; also ``target_expert``), each rendered with its domain's visual shifts, built once and
+    cached (``data_dir`` defaults to the run's own ``data_dir``; ``size`` to ``budget.dataset_size``)."""
     s = cfg.scenario
-    ds = dict(size=cfg.budget.dataset_size, image_size=run_image_size(cfg), seed=cfg.seed, progress=progress,
-              data_dir=cfg.data_dir if data_dir is None else data_dir)
+    ds = dict(size=cfg.budget.dataset_size if size is None else size, image_size=run_image_size(cfg), seed=cfg.seed,
+              progress=progress, data_dir=cfg.data_dir if data_dir is None else data_dir)
     return {name: load_or_build_dataset(getattr(s, _STATIC[name][0]), _STATIC[name][1],
                                         shifts=getattr(s, f"{_STATIC[name][0]}_shifts"), **ds) for name in names}
 
@@ -115,6 +117,12 @@ class ImitationTrainer:
         learner_cls = learner_class(cfg.method)
         self.buffers = load_static_datasets(cfg, progress=cfg.progress, names=learner_cls.static_buffers)
         self.buffers["target_learner"] = FrameBuffer(capacity=b.tl_buffer_size)
+        # the target's own expert, scored by the learned reward for the "reward exploited" check
+        # against B^TR (the methods without B^TR, oracle_sac and GWIL, have no per-row reward)
+        self.target_expert = None
+        if b.health_expert_steps and "target_random" in learner_cls.static_buffers:
+            self.target_expert = load_static_datasets(cfg, progress=cfg.progress, names=("target_expert",),
+                                                      size=b.health_expert_steps)["target_expert"]
         # --- the method: its models, losses and reward ---------------------------------------------
         # seeded again: building a missing dataset draws from the global RNG, and a run must
         # start from the same weights whether its datasets were cached or not
@@ -238,7 +246,21 @@ class ImitationTrainer:
         row = self.learner.diagnostics(td, self.epoch + 1)
         true = self.buffers["target_learner"].data["reward"]
         row.update(reward_distribution(rewards, true, self.learner.reward_max))
+        row.update(self._exploitation(rewards, true))
         return row
+
+    def _exploitation(self, rewards: torch.Tensor, true: torch.Tensor) -> dict:
+        """:func:`~torchrl_diffil.trainers.health.reward_exploitation` on the rows the learner
+        collected last epoch (none before the first collection)."""
+        if self.target_expert is None or self.env_steps == 0:
+            return {}
+        expert = self.learner.score_rows(self.target_expert)
+        if expert is None:  # no per-row reward (GWIL)
+            return {}
+        newest = self.buffers["target_learner"].newest_rows(self.cfg.budget.env_steps_per_epoch)
+        return reward_exploitation(rewards[newest.to(rewards.device)], true[newest], expert,
+                                   self.target_expert.data["reward"],
+                                   float(self.buffers["target_random"].data["reward"].double().mean()))
 
     # ------------------------------------------------------------------------------ SAC
     def rl_phase(self, rewards: torch.Tensor) -> dict:

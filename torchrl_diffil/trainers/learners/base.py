@@ -16,6 +16,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
+from ...data.buffer import relabel_frame_buffer
+
 __all__ = ["ImitationLearner", "LossCheck", "step_optimizers"]
 
 #: ``check(losses, where) -> bool``: ``True`` when every ``loss_*`` entry is finite; on a
@@ -44,12 +46,16 @@ class ImitationLearner:
         batch_keys: the keys of the model batches (:meth:`model_step`); empty: the method
             takes no model steps and the trainer samples nothing for it.
         reward_max: the top of the reward's range (for the "saturated" health flag), or ``None``.
+        reward: the method's per-row reward ``Transform`` (as a replay buffer applies it), or
+            ``None`` when its reward is not a function of one row (GWIL's couples whole episodes).
         modules: every network of the method in one module (checkpointed as ``models``).
     """
 
     static_buffers: tuple[str, ...] = ("source_expert", "source_random", "target_random")
     batch_keys: tuple[str, ...] = ()
     reward_max: float | None = None
+    reward = None
+    device = torch.device("cpu")
 
     def __init__(self, modules: nn.Module | None = None, *, autocast: Callable[[], AbstractContextManager] | None = None):
         self.modules = modules if modules is not None else nn.Module()
@@ -72,8 +78,21 @@ class ImitationLearner:
     def rewards(self, buffer, sample_batch: Callable[[], TensorDict]) -> torch.Tensor:
         """The learned reward ``[N, 1]`` of every row of ``buffer`` (``B^TL``) with the current
         models; ``sample_batch()`` draws a fresh model batch from its own RNG stream (for
-        methods that calibrate something before relabelling)."""
-        raise NotImplementedError
+        methods that calibrate something before relabelling). Default: :meth:`score_rows`."""
+        out = self.score_rows(buffer)
+        if out is None:
+            raise NotImplementedError(f"{type(self).__name__} has no per-row reward: it must implement rewards()")
+        return out
+
+    @torch.no_grad()
+    def score_rows(self, buffer) -> torch.Tensor | None:
+        """The reward ``[N, 1]`` that :attr:`reward` gives every row of ``buffer`` (any frame
+        buffer, e.g. the target expert's for the "reward exploited" check), with the models as
+        they are: nothing is calibrated and no RNG stream is drawn from. ``None`` without a
+        per-row reward."""
+        if self.reward is None:
+            return None
+        return relabel_frame_buffer(buffer, self.reward, device=self.device, autocast=self.autocast())
 
     def diagnostics(self, batch: TensorDict | None, epoch: int) -> dict:
         """The method's own health diagnostics for epoch ``epoch`` (1-based) on a diagnostic

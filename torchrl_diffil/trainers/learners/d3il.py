@@ -30,7 +30,6 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 
-from ...data.buffer import relabel_frame_buffer
 from ...modules.d3il import D3ILModels, make_d3il_models
 from ...objectives import BUFFER_NAMES
 from ...objectives.d3il import D3ILLoss, REWARD_FORMS
@@ -173,10 +172,6 @@ class D3ILLearner(ImitationLearner):
         out.update(rew.items())
         out["feature_model_step"] = torch.tensor(float(trains_features))  # its epoch mean: share of steps it trained
         return out
-
-    @torch.no_grad()
-    def rewards(self, buffer, sample_batch) -> torch.Tensor:
-        return relabel_frame_buffer(buffer, self.reward, device=self.device, autocast=self.autocast())
 
     @torch.no_grad()
     def diagnostics(self, batch, epoch: int) -> dict:

@@ -57,7 +57,6 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 
-from ...data.buffer import relabel_frame_buffer
 from ...modules.degail import make_degail_models
 from ...objectives import BUFFER_NAMES
 from ...objectives.degail import DeGAILLoss, REWARD_FORMS
@@ -230,10 +229,6 @@ class DeGAILLearner(ImitationLearner):
                 loss.adapt_mi_constant(sum(self._mi_window) / len(self._mi_window))
                 self._mi_window.clear()
         return {k: v.detach() for k, v in out.items()}
-
-    @torch.no_grad()
-    def rewards(self, buffer, sample_batch) -> torch.Tensor:
-        return relabel_frame_buffer(buffer, self.reward, device=self.device, autocast=self.autocast())
 
     @torch.no_grad()
     def diagnostics(self, batch, epoch: int) -> dict:

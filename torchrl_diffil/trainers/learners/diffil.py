@@ -7,7 +7,6 @@ from collections.abc import Callable
 import torch
 from tensordict import TensorDict
 
-from ...data.buffer import relabel_frame_buffer
 from ...modules import DIFFILModels, make_diffil_models
 from ...objectives import DIFFILLoss
 from ...transforms import DIFFILReward
@@ -97,7 +96,7 @@ class DIFFILLearner(ImitationLearner):
     def rewards(self, buffer, sample_batch) -> torch.Tensor:
         if self.cfg.reward_batchnorm == "recalibrated":
             self.recalibrate_label_batchnorm(sample_batch)
-        return relabel_frame_buffer(buffer, self.reward, device=self.device, autocast=self.autocast())
+        return self.score_rows(buffer)
 
     def diagnostics(self, batch, epoch: int) -> dict:
         """Label means in both BatchNorm modes, the features' spread; every ``health_grad_every``

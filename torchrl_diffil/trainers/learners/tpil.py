@@ -21,7 +21,6 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 
-from ...data.buffer import relabel_frame_buffer
 from ...modules.tpil import make_tpil_models
 from ...objectives.tpil import DOMAIN_FRAMES, REWARD_KINDS, TPILLoss
 from ...transforms import SequenceReward
@@ -104,10 +103,6 @@ class TPILLearner(ImitationLearner):
         if check(out, "tpil_loss"):
             step_optimizers(out["loss_expert"] + out["loss_domain"], self._opts["model"])
         return dict(out.items())
-
-    @torch.no_grad()
-    def rewards(self, buffer, sample_batch) -> torch.Tensor:
-        return relabel_frame_buffer(buffer, self.reward, device=self.device, autocast=self.autocast())
 
     @torch.no_grad()
     def diagnostics(self, batch, epoch: int) -> dict:
