@@ -79,8 +79,9 @@ def test_a_scenario_file_outside_the_package_runs_end_to_end(tmp_path, data_dir)
     assert json.loads((out / "metrics.json").read_text())["epochs_done"] == 1
     manifests = {p.parent.name: json.loads(p.read_text()) for p in Path(data_dir).glob("pend_*_300_s0_32px*/manifest.json")}
     shifted = [m for m in manifests.values() if m.get("shifts")]
-    assert [m["policy"] for m in shifted] == ["random"]  # B^TR is the shifted target; B^SE, B^SR are plain
-    assert shifted[0]["shifts"] == [{"colour": "brg"}]
+    # B^TR and the target expert the health check scores are rendered shifted; B^SE, B^SR are plain
+    assert sorted(m["policy"] for m in shifted) == ["expert", "random"]
+    assert all(m["shifts"] == [{"colour": "brg"}] for m in shifted)
 
 
 def test_the_learner_env_and_its_initial_buffer_see_the_target_shift(tmp_path, data_dir):
