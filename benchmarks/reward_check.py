@@ -34,6 +34,9 @@ def main(argv=None) -> dict:
     p.add_argument("run_dir")
     p.add_argument("--name", required=True, help="result name: benchmarks/results/reward_check_<name>.json")
     p.add_argument("--episodes", type=int, default=10, help="complete episodes scored per group (default 10)")
+    p.add_argument("--expert-steps", type=int, default=None,
+                   help="size of the target expert dataset scored (default: the run's budget.dataset_size; a "
+                        "smaller one is quicker to build, e.g. the run's budget.health_expert_steps)")
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args(argv)
     import numpy as np
@@ -43,14 +46,12 @@ def main(argv=None) -> dict:
     from torchrl_diffil.analysis.episodes import buffer_episodes
     from torchrl_diffil.analysis.features import episode_analysis
     from torchrl_diffil.analysis.runs import learner_rows, load_run
-    from torchrl_diffil.data.datasets import load_or_build_dataset
-    from torchrl_diffil.trainers.imitation import run_image_size
+    from torchrl_diffil.trainers.imitation import load_static_datasets
 
     torch.set_num_threads(a.threads)
     run = load_run(a.run_dir)
     cfg, s = run.cfg, run.cfg.scenario
-    expert = load_or_build_dataset(s.target, "expert", size=cfg.budget.dataset_size, seed=cfg.seed,
-                                   image_size=run_image_size(cfg), data_dir=cfg.data_dir, shifts=s.target_shifts)
+    expert = load_static_datasets(cfg, names=("target_expert",), size=a.expert_steps)["target_expert"]
     groups = {
         "target_expert": [e for e in buffer_episodes(expert) if e.complete][: a.episodes],
         "target_random": [e for e in buffer_episodes(run.buffers["target_random"]) if e.complete][: a.episodes],
