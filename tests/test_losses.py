@@ -444,3 +444,25 @@ def test_reconstruction_scale_multiplies_only_the_image_error(models):
         torch.testing.assert_close(scaled[key], plain[key], msg=key)
     a, b = torch.rand(2, 3, 8, 8), torch.rand(2, 3, 8, 8)
     torch.testing.assert_close(reconstruction_loss(a, b, 256.0 ** 2), ((a - b) * 256).pow(2).mean())
+
+
+def test_critic_rows_choose_the_buffers_the_critics_compare(models):
+    """critic_rows="domains": B^SE U B^SR against B^TR U B^TL (paper §4.1); "random": B^SR
+    against B^TR only. Scored in one BatchNorm batch of all four buffers either way."""
+    td = _batch()
+    estimates = {}
+    for rows in ("domains", "random"):
+        loss = DIFFILLoss(models, critic_rows=rows)
+        feats = loss.encode(td)
+        out = loss.critic_loss(td, features=feats)
+        scores = {name: critic(z.detach()).split(feats.sizes)
+                  for name, critic, z in (("frame", models.critic_frame, feats.frame), ("seq", models.critic_seq, feats.seq))}
+        for name, (se, sr, tr, tl) in scores.items():
+            src, tgt = (torch.cat([se, sr]), torch.cat([tr, tl])) if rows == "domains" else (sr, tr)
+            torch.testing.assert_close(out[f"wasserstein_{name}"], (src.mean() - tgt.mean()).detach())
+        gen = loss.generator_loss(td, features=feats)["loss_generator"]
+        assert torch.isfinite(gen)
+        estimates[rows] = float(out["wasserstein_frame"])
+    assert estimates["domains"] != estimates["random"]
+    with pytest.raises(ValueError, match="critic_rows"):
+        DIFFILLoss(models, critic_rows="expert")

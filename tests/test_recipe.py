@@ -110,6 +110,8 @@ def test_kill_and_resume(tmp_path, data_dir):
     (["seed=["], "cannot parse the override 'seed=['"),
     (["logger=tensorboardx"], "valid: csv, wandb, none"),
     (["reward_batchnorm=batch"], "valid: running, recalibrated"),
+    (["critic_rows=expert"], "valid: domains, random"),
+    (["budget.health_expert_steps=-1"], "budget.health_expert_steps"),
     (["sac_alpha_init=0"], "sac_alpha_init"),
 ])
 def test_bad_config_fails_before_work(tmp_path, override, message):

@@ -50,7 +50,11 @@ __all__ = [
     "frame_time_label_loss",
     "time_labels",
     "diffil_reward",
+    "CRITIC_ROWS",
 ]
+
+#: which rows the WGAN critics compare (DIFFILLoss ``critic_rows``): the paper's domains, or the random datasets only
+CRITIC_ROWS = ("domains", "random")
 
 
 # -----------------------------------------------------------------------------------------
@@ -300,6 +304,14 @@ class DIFFILLoss(BufferBatchLoss):
             the Wasserstein term. ``True``: as §4.1 writes ``L_disc,f = E[...] + lambda_gp GP``
             and then scales ``L_disc`` by ``lambda_disc``, i.e. ``lambda_disc * (E[...] +
             lambda_gp * GP)``: the standard WGAN-GP balance whatever ``lambda_disc``.
+        critic_rows (str): which rows the critics compare (both critics, their GP and the
+            generator terms). ``"domains"`` (default): ``B^S = B^SE U B^SR`` against
+            ``B^T = B^TR U B^TL``, as §4.1 defines them. ``"random"`` (not in the paper, a
+            study variant): ``B^SR`` against ``B^TR`` only, the pair whose behaviour matches
+            across domains; with ``"domains"`` the alignment asks the encoder to map as much
+            target mass onto the source expert's features as ``B^SE`` has, and only ``B^TL``
+            can supply it, whatever the learner does (docs/stability.md). The critics still
+            see all four buffers' rows for their BatchNorm statistics.
 
     Input: a tensordict with one sub-tensordict per buffer (keys ``source_expert``,
     ``source_random``, ``target_random``, ``target_learner``), each holding ``pixels_seq``,
@@ -387,8 +399,11 @@ class DIFFILLoss(BufferBatchLoss):
         use_frame_label: bool = True,
         sequence_only: bool = False,
         gp_scaled_by_disc: bool = False,
+        critic_rows: str = "domains",
     ) -> None:
         super().__init__()
+        if critic_rows not in CRITIC_ROWS:
+            raise ValueError(f"critic_rows must be one of {CRITIC_ROWS}, got {critic_rows!r}.")
         if sequence_only and not use_seq_wgan:
             raise ValueError("sequence_only=True needs the sequence WGAN (use_seq_wgan=True).")
         if not 0.0 <= alpha <= 1.0:
@@ -408,6 +423,7 @@ class DIFFILLoss(BufferBatchLoss):
         self.sequence_only = sequence_only
         self.use_frame_label = use_frame_label and not sequence_only
         self.gp_scaled_by_disc = gp_scaled_by_disc
+        self.critic_rows = critic_rows
         self._in_keys = None
         self._out_keys = None
 
@@ -485,10 +501,17 @@ class DIFFILLoss(BufferBatchLoss):
     def _split(self, x: torch.Tensor, feats: _Features) -> tuple[torch.Tensor, ...]:
         return x.split(feats.sizes)
 
+    def _critic_sides(self, x: torch.Tensor, feats: _Features) -> tuple[torch.Tensor, torch.Tensor]:
+        """The (source, target) rows of ``x`` (ordered SE, SR, TR, TL) the critics compare
+        (``critic_rows``): ``B^S`` and ``B^T``, or ``B^SR`` and ``B^TR``."""
+        if self.critic_rows == "random":
+            _, sr, tr, _ = self._split(x, feats)
+            return sr, tr
+        return x[: feats.n_source], x[feats.n_source:]
+
     # --- the three groups of terms ---------------------------------------------------------
     def _critic_terms(self, feats: _Features) -> dict[str, torch.Tensor]:
         w_f, w_s = self.wgan_weights
-        n_s = feats.n_source
         out: dict[str, torch.Tensor] = {}
         disc, gp = {"frame": None, "seq": None}, {"frame": None, "seq": None}
         for name, weight, critic, z in (
@@ -498,9 +521,9 @@ class DIFFILLoss(BufferBatchLoss):
             if not weight:
                 continue
             z = z.detach()
-            scores = critic(z)
-            disc[name] = wgan_critic_loss(scores[:n_s], scores[n_s:])
-            gp[name] = gradient_penalty(critic, *self._pair(z[:n_s], z[n_s:]))
+            scores = critic(z)  # all four buffers' rows: one BatchNorm batch
+            disc[name] = wgan_critic_loss(*self._critic_sides(scores, feats))
+            gp[name] = gradient_penalty(critic, *self._pair(*self._critic_sides(z, feats)))
             out[f"wasserstein_{name}"] = -disc[name].detach()
         penalty = self._mix(gp["frame"], gp["seq"])
         if self.gp_scaled_by_disc:  # main text §4.1: GP inside L_disc,f / L_disc,s, all scaled by lambda_disc
@@ -524,7 +547,7 @@ class DIFFILLoss(BufferBatchLoss):
         ):
             if weight:
                 scores = _frozen_call(critic, z)
-                gen[name] = wgan_generator_loss(scores[:n_s], scores[n_s:])
+                gen[name] = wgan_generator_loss(*self._critic_sides(scores, feats))
         out["loss_generator"] = self.lambda_gen * self._mix(gen["frame"], gen["seq"])
 
         # Eq. (A.3): same-domain reconstruction and cross-domain feature consistency.

@@ -15,6 +15,7 @@ from typing import Any, Optional
 from ..envs import ALL_SCENARIOS, ENV_SPECS
 from ..envs.scenarios import USER_SCENARIO_PATTERN, is_paper_scenario, scenario_envs
 from ..transforms.shifts import canonical_shifts
+from ..objectives.diffil import CRITIC_ROWS
 from ..objectives.methods import METHOD_NAMES, METHODS
 from .learners import D3ILConfig, DeGAILConfig, GWILConfig, TPILConfig
 
@@ -120,6 +121,7 @@ class DIFFILRunConfig:
     critic_steps_per_generator_step: int = 5
     rl_batch_size: int = 256
     reconstruction_scale: float = 65536.0
+    critic_rows: str = "domains"
     sac_lr: float = 1e-3
     sac_alpha_init: float = 1.0
     gamma: float = 0.99
@@ -224,6 +226,8 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
         _fail("tau", cfg.tau, "must lie in (0, 1]")
     if cfg.reward_frame_index not in ("next", "current"):
         _fail("reward_frame_index", cfg.reward_frame_index, "valid: next, current")
+    if cfg.critic_rows not in CRITIC_ROWS:
+        _fail("critic_rows", cfg.critic_rows, f"valid: {', '.join(CRITIC_ROWS)}")
     if cfg.reward_batchnorm not in ("running", "recalibrated"):
         _fail("reward_batchnorm", cfg.reward_batchnorm, "valid: running, recalibrated")
     if cfg.batchnorm_recalibration_batches <= 0:
