@@ -45,7 +45,8 @@ PER_EPOCH_KEYS = (
     "labels/max_mode_gap", "labels/product_target_learner_eval", "labels/product_target_learner_train",
     "labels/product_source_expert_eval", "grad_encoder/generator", "grad_encoder/reconstruction",
     "grad_encoder/consistency", "grad_encoder/label_seq", "features/frame_std", "features/seq_std",
-    "features/frame_gap_se_tl", "features/seq_gap_se_tl", "health/flags", "health/verdict",
+    "features/frame_gap_se_tl", "features/seq_gap_se_tl", "reward/learner_per_step", "reward/expert_per_step",
+    "reward/true_progress", "health/flags", "health/verdict",
 )
 
 
@@ -170,8 +171,9 @@ def cmd_study(a, extra):
     from torchrl_diffil.trainers.health import is_failure
 
     print("| run | seed | epochs | last-10 mean | 10-episode mean (epoch) | max W_seq | max GP | mean label-mode gap "
-          "| reward near 0 (mean share) | corr. with true reward (last 10 ep.) | epochs flagged: failures |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "| reward near 0 (mean share) | corr. with true reward (last 10 ep.) | epochs flagged: failures "
+          "| of which reward exploited |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name in extra:
         r = json.loads((RESULTS / f"learning_{name}.json").read_text())
         rows = r["per_epoch"]
@@ -187,13 +189,18 @@ def cmd_study(a, extra):
         corr = col("reward/corr_true", rows[-10:])
         gaps, zeros = col("labels/max_mode_gap"), col("reward/frac_near_zero")
         # recomputed from the verdicts: health/failed was written with the definitions of its day
-        failures = sum(1 for x in rows if any(is_failure(f.strip()) for f in x.get("health/verdict", "").split(";")))
+        verdicts = [[f.strip() for f in x.get("health/verdict", "").split(";")] for x in rows]
+        failures = sum(1 for v in verdicts if any(is_failure(f) for f in v))
+        # '–' for runs that predate the target-expert check
+        exploited = (sum(1 for v in verdicts if any(f.startswith("reward exploited") for f in v))
+                     if col("reward/expert_per_step") else None)
         print(f"| {name} | {r['seed']} | {r['epochs_done']} | {r['final_return_last10_mean']:.1f} "
               f"| {final} "
               f"| {fmt(max(col('model/wasserstein_seq'), default=None), '{:.3g}')} "
               f"| {fmt(max(col('model/gradient_penalty'), default=None), '{:.3g}')} "
               f"| {fmt(sum(gaps) / len(gaps) if gaps else None)} | {fmt(sum(zeros) / len(zeros) if zeros else None)} "
-              f"| {fmt(sum(corr) / len(corr) if corr else None)} | {failures} of {len(rows)} |")
+              f"| {fmt(sum(corr) / len(corr) if corr else None)} | {failures} of {len(rows)} "
+              f"| {fmt(exploited, '{}')} |")
     return 0
 
 

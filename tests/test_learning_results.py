@@ -66,3 +66,20 @@ def test_hydra_options_go_before_the_overrides(learning):
         ["budget=paper", "--config-dir", "my/conf", "seed=1", "-cd=other", "bf16=true"])
     assert options == ["--config-dir", "my/conf", "-cd=other"]
     assert overrides == ["budget=paper", "seed=1", "bf16=true"]
+
+
+def test_study_counts_exploited_epochs_and_marks_runs_before_the_check(learning, tmp_path, capsys):
+    _summarize(learning, tmp_path, 3)
+    capsys.readouterr()
+    learning.cmd_study(None, ["pend-to-pend_t"])
+    assert capsys.readouterr().out.strip().splitlines()[-1].endswith("| 0 of 3 | – |")  # no target-expert check yet
+    m = _metrics(3)
+    for row in m["history"]:
+        row["reward/expert_per_step"] = 0.2
+    m["history"][1]["health/verdict"] = "reward exploited (learner 1.3/step vs target expert 0.2, at 10% ...)"
+    (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(m))
+    a = learning.argparse.Namespace(scenario="pend-to-pend", method="diffil", seed=0, tag="t", stopped=None)
+    learning.cmd_summarize(a, [])
+    capsys.readouterr()
+    learning.cmd_study(None, ["pend-to-pend_t"])
+    assert capsys.readouterr().out.strip().splitlines()[-1].endswith("| 1 of 3 | 1 |")
