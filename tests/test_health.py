@@ -78,6 +78,9 @@ def test_reward_exploitation_on_known_rewards():
     # negative true rewards (the reachers): progress is measured from B^TR's level
     reach = reward_exploitation(ones, -0.2 * ones, 0.5 * ones, -0.04 * ones, true_random=-0.22)
     assert reach["reward/true_progress"] == pytest.approx(0.02 / 0.18)
+    # both rewards about 0 (a saturated reward, flagged as such): not "exploited"
+    tiny = reward_exploitation(2e-4 * ones, 0.0 * ones, 5e-5 * ones, 0.8 * ones, true_random=0.0)
+    assert health_flags({**_healthy_row(), **tiny}, []) == []
     # an expert no better than random gives no scale: no progress, no flag
     flat = reward_exploitation(ones, ones, 0.5 * ones, ones, true_random=1.0)
     assert flat["reward/true_progress"] is None and health_flags({**_healthy_row(), **flat}, []) == []

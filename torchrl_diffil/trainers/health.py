@@ -259,7 +259,8 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     if gap is not None and gap > MODE_GAP_LIMIT:
         flags.append(f"label modes disagree (gap {gap:.2f})")
     learner, expert, progress = (row.get(f"reward/{k}") for k in ("learner_per_step", "expert_per_step", "true_progress"))
-    if None not in (learner, expert, progress) and learner > expert and progress < EXPLOIT_PROGRESS:
+    # above the expert by more than the "near 0" level: two rewards both ~0 are saturation, flagged above
+    if None not in (learner, expert, progress) and learner > expert + REWARD_NEAR_ZERO and progress < EXPLOIT_PROGRESS:
         flags.append(f"reward exploited (learner {learner:.3g}/step vs target expert {expert:.3g}, "
                      f"at {progress:.0%} of the expert's true reward)")
     # undefined (None) when a reward is constant: a constant learned reward is flagged above, and a
