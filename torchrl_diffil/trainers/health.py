@@ -227,12 +227,12 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     """Named problems of one epoch's diagnostics (``row``) given the epochs before it.
 
     Failures (see :data:`FAILURES`): a critic estimate or gradient penalty that is large and
-    grew fast ("critic diverging"), most
-    ``B^TL`` rewards at one end of their range ("reward saturated ..."), a constant reward,
-    label nets that read differently in the reward's and the losses' BatchNorm mode ("label
-    modes disagree"), a learner rewarded above the target expert while far below it in true
-    reward (:func:`reward_exploitation`: "reward exploited"). Warnings: a gradient penalty far above its target ("critic
-    unconstrained"), a reward uncorrelated with the true reward.
+    grew fast ("critic diverging"), most ``B^TL`` rewards at one end of their range ("reward
+    saturated ..."), a constant reward, label nets that read differently in the reward's and
+    the losses' BatchNorm mode ("label modes disagree"), a learner rewarded above the target
+    expert while far below it in true reward (:func:`reward_exploitation`: "reward
+    exploited"). Warnings: a gradient penalty far above its target ("critic unconstrained"), a
+    reward uncorrelated with the true reward.
     """
     flags = []
     # every critic estimate a method logs (DIFF-IL: frame and seq; D3IL: one per critic) and the GP
@@ -258,9 +258,11 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     gap = row.get("labels/max_mode_gap")
     if gap is not None and gap > MODE_GAP_LIMIT:
         flags.append(f"label modes disagree (gap {gap:.2f})")
-    learner, expert, progress = (row.get(f"reward/{k}") for k in ("learner_per_step", "expert_per_step", "true_progress"))
+    learner, expert, progress = (row.get(f"reward/{k}") for k in
+                                 ("learner_per_step", "expert_per_step", "true_progress"))
     # above the expert by more than the "near 0" level: two rewards both ~0 are saturation, flagged above
-    if None not in (learner, expert, progress) and learner > expert + REWARD_NEAR_ZERO and progress < EXPLOIT_PROGRESS:
+    if None not in (learner, expert, progress) and learner > expert + REWARD_NEAR_ZERO \
+            and progress < EXPLOIT_PROGRESS:
         flags.append(f"reward exploited (learner {learner:.3g}/step vs target expert {expert:.3g}, "
                      f"at {progress:.0%} of the expert's true reward)")
     # undefined (None) when a reward is constant: a constant learned reward is flagged above, and a

@@ -81,7 +81,8 @@ class ImitationLearner:
         methods that calibrate something before relabelling). Default: :meth:`score_rows`."""
         out = self.score_rows(buffer)
         if out is None:
-            raise NotImplementedError(f"{type(self).__name__} has no per-row reward: it must implement rewards()")
+            raise NotImplementedError(f"{type(self).__name__} has no per-row reward: "
+                                      "it must implement rewards()")
         return out
 
     @torch.no_grad()
