@@ -163,6 +163,5 @@ def time_ordered_rows(buf: FrameBuffer) -> torch.Tensor:
 def learner_rows(run: RunAnalysis) -> torch.Tensor:
     """Rows of ``B^TL`` collected by the learner (the newest ``env_steps``), oldest first; all
     rows when the learner has collected none (then they are the random initial fill)."""
-    order = time_ordered_rows(run.buffers["target_learner"])
-    k = min(run.env_steps, order.numel())
-    return order[order.numel() - k:] if k > 0 else order
+    buf = run.buffers["target_learner"]
+    return buf.newest_rows(run.env_steps if run.env_steps > 0 else None)
