@@ -46,7 +46,7 @@ PER_EPOCH_KEYS = (
     "labels/product_source_expert_eval", "grad_encoder/generator", "grad_encoder/reconstruction",
     "grad_encoder/consistency", "grad_encoder/label_seq", "features/frame_std", "features/seq_std",
     "features/frame_gap_se_tl", "features/seq_gap_se_tl", "reward/learner_per_step", "reward/expert_per_step",
-    "reward/true_progress", "health/flags", "health/verdict",
+    "reward/true_progress", "memory/peak_rss_mib", "health/flags", "health/verdict",
 )
 
 

@@ -137,7 +137,7 @@ def test_report_table_matches_hand_computation(tmp_path):
     with pytest.warns(UserWarning) as caught:
         summary = R.write_report([runs, tmp_path / "copy", tmp_path / "other"], out)
     messages = " ".join(str(w.message) for w in caught)
-    assert "found twice" in messages and "not a recipes/diffil.py metrics.json" in messages
+    assert "found twice" in messages and "neither a recipes/diffil.py metrics.json" in messages
     # the duplicate warning names both copies, the one kept and why
     kept = str(runs / "cs-to-pend" / "diffil" / "seed0")
     assert f"counting {kept} only, because it has more epochs done (6 vs 2)" in messages

@@ -83,3 +83,26 @@ def test_study_counts_exploited_epochs_and_marks_runs_before_the_check(learning,
     capsys.readouterr()
     learning.cmd_study(None, ["pend-to-pend_t"])
     assert capsys.readouterr().out.strip().splitlines()[-1].endswith("| 1 of 3 | 1 |")
+
+
+def test_report_reads_result_jsons_once_the_run_directory_is_gone(learning, tmp_path):
+    """recipes/report.py on committed result JSONs: the same cell and cost as on the run itself."""
+    from torchrl_diffil.analysis import report as R
+
+    m = _metrics(12)  # planned 300: an incomplete run
+    m["history"][-1]["memory/peak_rss_mib"] = 2048.0
+    m["config"] = {"budget": {"name": "paper"}, "device": "cpu", "threads_model": 1, "threads_rl": 1}
+    (tmp_path / "run" / "seed0").mkdir(parents=True)
+    (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(m))
+    a = learning.argparse.Namespace(scenario="pend-to-pend", method="diffil", seed=0, tag="t", stopped=None)
+    assert learning.cmd_summarize(a, []) == 0
+    result = tmp_path / "results" / "learning_pend-to-pend_t.json"
+    from_run = R.write_report([tmp_path / "run" / "seed0"], tmp_path / "a")
+    import shutil
+
+    shutil.rmtree(tmp_path / "run")
+    from_result = R.write_report([result], tmp_path / "b")
+    (cell,) = from_result["cells"]
+    assert cell["values"] == [pytest.approx(sum(10.0 * e for e in range(3, 13)) / 10)] == from_run["cells"][0]["values"]
+    assert cell["run_dirs"] == [str(result)] and cell["incomplete"] == 1
+    assert "| Pend-to-Pend | DIFF-IL | paper, 300 epochs | 1 | 60.0 | 2048 | cpu, 1/1 |" in (tmp_path / "b" / "cost.md").read_text()

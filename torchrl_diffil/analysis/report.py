@@ -1,8 +1,10 @@
 """Multi-seed reports of DIFF-IL runs: a Table-1-style markdown table and learning curves.
 
 ``python recipes/report.py <runs...> --out <dir>`` (or :func:`write_report`) searches the
-given paths for ``metrics.json`` files written by ``recipes/diffil.py``, groups the runs by
-(scenario, method, budget) as recorded **in** ``metrics.json`` (never from the path), and writes
+given paths for ``metrics.json`` files written by ``recipes/diffil.py`` (and takes, given by
+name, the result JSONs ``benchmarks/learning.py summarize`` writes of long runs, whose run
+directories may be gone), groups the runs by (scenario, method, budget) as recorded **in** the
+file (never from the path), and writes
 
 * ``report.md``: the table, which runs went into each cell, a per-run table, notes and
   links to the curves;
@@ -57,6 +59,14 @@ CURVE_SIZE = (900, 540)  # PNG pixels (width, height) at dpi 100
 _REQUIRED = ("scenario", "method", "seed", "eval_returns", "history")
 
 
+def _as_metrics(m: dict) -> dict:
+    """A learning result JSON (``benchmarks/learning.py summarize``: the run's metrics with its
+    per-epoch rows under ``per_epoch``) read as the run's ``metrics.json``; other dicts as they are."""
+    if isinstance(m, dict) and "history" not in m and isinstance(m.get("per_epoch"), list):
+        return {**m, "history": m["per_epoch"]}
+    return m
+
+
 def run_budget(metrics: dict) -> str:
     """The budget a run was planned with, as grouped and shown: ``"<name>, <epochs> epochs"``
     (the budget name of its config and the epochs it planned)."""
@@ -82,8 +92,18 @@ def _scale(scenario: str) -> float:
 # -------------------------------------------------------------------------------------------
 # Finding runs
 # -------------------------------------------------------------------------------------------
+def _shown(path: Path) -> str:
+    """A path as the report shows it: relative to the working directory when under it (a report
+    committed from a clone names its files as a reader's clone has them)."""
+    try:
+        return str(path.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def find_runs(paths, *, scenarios=None, methods=None) -> list[dict]:
-    """Every ``metrics.json`` under ``paths`` (files, run directories or trees), loaded.
+    """Every ``metrics.json`` under ``paths`` (files, run directories or trees), loaded; a file
+    given by name may also be a learning result JSON (:func:`_as_metrics`).
 
     Each returned dict is the metrics content plus ``"run_dir"``. Files that are not DIFF-IL
     run metrics (other keys, unreadable JSON) are skipped with a warning. Duplicates of
@@ -103,16 +123,17 @@ def find_runs(paths, *, scenarios=None, methods=None) -> list[dict]:
     runs: dict[tuple, dict] = {}
     for f in dict.fromkeys(x.resolve() for x in files):
         try:
-            m = json.loads(f.read_text())
+            m = _as_metrics(json.loads(f.read_text()))
         except (OSError, json.JSONDecodeError) as err:
             warnings.warn(f"{f}: skipped, unreadable ({err})", stacklevel=2)
             continue
         if not isinstance(m, dict) or any(k not in m for k in _REQUIRED) or not _known_scenario(m.get("scenario")):
-            warnings.warn(f"{f}: skipped, not a recipes/diffil.py metrics.json", stacklevel=2)
+            warnings.warn(f"{f}: skipped, neither a recipes/diffil.py metrics.json nor a learning result JSON",
+                          stacklevel=2)
             continue
         if (scenarios and m["scenario"] not in scenarios) or (methods and m["method"] not in methods):
             continue
-        m["run_dir"] = str(f.parent)
+        m["run_dir"] = _shown(f.parent if f.name == "metrics.json" else f)
         key = _run_key(m)
         if key in runs:
             old = runs[key]
