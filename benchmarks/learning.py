@@ -8,6 +8,8 @@
     .venv/bin/python benchmarks/learning.py run --scenario cs-to-pend --method tpil -- budget=paper budget.epochs=50
     # the README table from committed results
     .venv/bin/python benchmarks/learning.py table -- cs-to-pend pend-to-cs pend-to-pend
+    # the Table-1 comparison of committed results (recipes/report.py), into docs/learning/report
+    .venv/bin/python benchmarks/learning.py report -- cs-to-pend_stable cs-to-pend_tpil cs-to-pend_oracle_sac
     # every generated table of README.md and docs/*.md again, each from the command in its marker
     .venv/bin/python benchmarks/learning.py readme
     # the stability study's table and figure (docs/stability.md)
@@ -169,6 +171,18 @@ def cmd_table(a, extra):
     return 0
 
 
+def cmd_report(a, extra):
+    """The Table-1 comparison (``recipes/report.py``) of committed result JSONs (``extra``: names),
+    written to ``docs/learning/report``: table, compute cost, equal-env-steps table and curves."""
+    sys.path.insert(0, str(ROOT))
+    from torchrl_diffil.analysis.report import write_report
+
+    out = ROOT / "docs" / "learning" / "report"
+    write_report([RESULTS / f"learning_{name}.json" for name in extra], out)
+    print((out / "table.md").read_text())
+    return 0
+
+
 def cmd_study(a, extra):
     """The stability study's table (docs/stability.md) from committed result JSONs (``extra``: names)."""
     sys.path.insert(0, str(ROOT))
@@ -286,8 +300,8 @@ def regenerate(text: str, run=None) -> str:
 
 
 def cmd_readme(a, extra):
-    """Regenerate the generated tables of README.md and docs/*.md from the committed results."""
-    for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+    """Regenerate the generated tables of README.md and docs/**/*.md from the committed results."""
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]:
         text = path.read_text()
         new = regenerate(text)
         if new != text:
@@ -298,7 +312,7 @@ def cmd_readme(a, extra):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("command", choices=["run", "summarize", "table", "study", "study-plot", "curves", "readme"])
+    p.add_argument("command", choices=["run", "summarize", "table", "study", "study-plot", "curves", "readme", "report"])
     p.add_argument("--scenario", default="cs-to-pend")
     p.add_argument("--method", default="diffil")
     p.add_argument("--seed", type=int, default=0)
@@ -312,7 +326,8 @@ def main():
         argv, extra = argv[:i], argv[i + 1:]
     a = p.parse_args(argv)
     sys.exit({"run": cmd_run, "summarize": cmd_summarize, "table": cmd_table, "study": cmd_study,
-              "study-plot": cmd_study_plot, "curves": cmd_curves, "readme": cmd_readme}[a.command](a, extra))
+              "study-plot": cmd_study_plot, "curves": cmd_curves, "readme": cmd_readme,
+              "report": cmd_report}[a.command](a, extra))
 
 
 if __name__ == "__main__":
