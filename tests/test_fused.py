@@ -95,3 +95,19 @@ def test_fallback_for_other_dtypes(monkeypatch):
     x = torch.randn(2, 3, 8, 8, dtype=torch.float64)
     y = fused.conv_leaky_relu(x, conv, nn.LeakyReLU(0.01))
     torch.testing.assert_close(y, nn.functional.leaky_relu(conv(x), 0.01))
+
+
+def test_bf16_without_the_cpus_bf16_kernels_runs_the_plain_modules(monkeypatch):
+    """An AVX2-only CPU has no oneDNN bf16 convolution: bf16 autocast must not reach the fused op."""
+    monkeypatch.setattr(fused, "_DTYPES", (torch.float32,))
+
+    def refuse(*args, **kwargs):
+        raise RuntimeError("mkldnn_convolution: bf16 path needs the cpu support avx512bw")
+
+    monkeypatch.setattr(fused, "_fused_forward", refuse)
+    torch.manual_seed(0)
+    conv = nn.Conv2d(3, 8, 3, padding=1)
+    got = _run(conv, torch.randn(2, 3, 8, 8), True, True, monkeypatch)
+    assert got[0].dtype == torch.bfloat16 and all(torch.isfinite(g.float()).all() for g in got)
+    with pytest.raises(RuntimeError, match="avx512bw"):  # float32 still takes the fused op
+        _run(conv, torch.randn(2, 3, 8, 8), False, True, monkeypatch)

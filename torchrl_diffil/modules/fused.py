@@ -15,9 +15,10 @@ eager mode, with an autograd rule:
 
 The result equals ``leaky_relu(conv2d(x))`` up to float rounding (in bf16 the activation is
 applied before the output is rounded rather than after; tested). The fused path is taken
-only where it exists: CPU tensors, float32 or bfloat16, a oneDNN-enabled build. Anything
-else (CUDA, float64, a build without oneDNN, ``TORCHRL_DIFFIL_FUSED_CONV=0``) runs the plain
-modules.
+only where it exists: CPU tensors, float32, or bfloat16 where the CPU has oneDNN's bf16
+kernels (AVX-512 BW/VL/DQ or AVX-NE-CONVERT: an AVX2-only CPU refuses the op), a
+oneDNN-enabled build. Anything else (CUDA, float64, bf16 on such a CPU, a build without
+oneDNN, ``TORCHRL_DIFFIL_FUSED_CONV=0``) runs the plain modules.
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
-__all__ = ["conv_leaky_relu", "fused_conv_available"]
+__all__ = ["conv_leaky_relu", "cpu_bf16_supported", "fused_conv_available"]
 
 
 def _op_exists() -> bool:
@@ -37,7 +38,18 @@ def _op_exists() -> bool:
         return False
 
 
+def cpu_bf16_supported() -> bool:
+    """Whether this CPU has oneDNN's native bf16 kernels; without them CPU bf16 autocast is
+    emulated, several times slower than float32 (docs/measurements.md)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 _AVAILABLE = _op_exists()
+#: the dtypes the fused op runs in on this CPU
+_DTYPES = (torch.float32, torch.bfloat16) if _AVAILABLE and cpu_bf16_supported() else (torch.float32,)
 
 
 def fused_conv_available() -> bool:
@@ -86,7 +98,7 @@ def conv_leaky_relu(x: torch.Tensor, conv: nn.Conv2d, act: nn.LeakyReLU) -> torc
     )
     if fusable:
         dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
-        if dtype in (torch.float32, torch.bfloat16):
+        if dtype in _DTYPES:
             weight, bias = conv.weight.to(dtype), conv.bias.to(dtype)
             x = x.to(dtype)
             if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):

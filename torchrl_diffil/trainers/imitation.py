@@ -30,6 +30,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
@@ -43,6 +44,7 @@ from ..data import FrameBuffer, load_or_build_dataset, transitions_from_rollout
 from ..data.buffer import frame_replay_buffer
 from ..data.datasets import collect_transitions
 from ..envs import ENV_SPECS, make_env
+from ..modules.fused import cpu_bf16_supported
 from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
 from ..objectives import BUFFER_NAMES
 from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
@@ -109,6 +111,10 @@ class ImitationTrainer:
         self.run_dir = Path(run_dir)
         self.logger = logger
         self.device = torch.device(cfg.device)
+        if cfg.bf16 and self.device.type == "cpu" and not cpu_bf16_supported():
+            warnings.warn("bf16=true on a CPU without native bf16 kernels (AVX-512 BW/VL/DQ, AVX-NE-CONVERT or AMX): "
+                          "autocast emulates bf16 there, several times slower than float32 (docs/measurements.md); "
+                          "bf16=false is faster on this machine", stacklevel=2)
         s, b = cfg.scenario, cfg.budget
         self.source, self.target = s.source, s.target
         seed_everything(cfg.seed)
