@@ -96,7 +96,7 @@ def test_kill_and_resume(tmp_path, data_dir):
     assert len(rows) >= 3
 
 
-@pytest.mark.parametrize("override, message", [
+BAD_CONFIGS = [
     (["scenario=pend-to-walker"], "pend-to-walker"),
     (["scenario=nope"], "Could not find 'scenario/nope'; valid: cheetah-to-hopper, "),
     (["budget=huge"], "Could not find 'budget/huge'; valid: paper, quick, smoke"),
@@ -113,7 +113,41 @@ def test_kill_and_resume(tmp_path, data_dir):
     (["critic_rows=expert"], "valid: domains, random"),
     (["budget.health_expert_steps=-1"], "budget.health_expert_steps"),
     (["sac_alpha_init=0"], "sac_alpha_init"),
-])
+]
+
+
+def _composed_error(overrides) -> str | None:
+    """The message the recipe gives for ``overrides``, in this process: hydra composes the
+    recipe's config, then the schema and the value checks run, as ``recipes/diffil.py`` does
+    before any work (``None``: the config is valid)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    from torchrl_diffil.trainers.config import DIFFILRunConfig, config_from_dict, validate
+    from torchrl_diffil.trainers.run import register_config_envs, user_error_message
+
+    ConfigStore.instance().store(name="diffil_schema", node=DIFFILRunConfig)
+    try:
+        with initialize_config_dir(config_dir=str(RECIPE.parent / "config"), version_base="1.3"):
+            values = OmegaConf.to_container(compose("diffil", overrides=list(overrides)), resolve=True)
+        register_config_envs(values.get("envs"))
+        validate(config_from_dict(values))
+    except Exception as err:  # noqa: BLE001 - every mistake must map to a message
+        return user_error_message(err) or f"not a user error: {err!r}"
+    return None
+
+
+def test_bad_configs_each_get_their_message():
+    assert _composed_error(TINY) is None
+    for override, message in BAD_CONFIGS:
+        got = _composed_error([*TINY, *override])
+        assert got is not None and message in got, (override, got)
+
+
+# the command line, once per kind of mistake: a missing config group, a schema value, a
+# key hydra does not know, a type, an unparsable override
+@pytest.mark.parametrize("override, message", [BAD_CONFIGS[i] for i in (1, 6, 8, 9, 10)])
 def test_bad_config_fails_before_work(tmp_path, override, message):
     """A user's mistake: one clear line on stderr, exit code 2, no traceback, nothing built."""
     out = tmp_path / "bad"
