@@ -34,14 +34,10 @@ ConfigStore.instance().store(name="diffil_schema", node=DIFFILRunConfig)
 @hydra.main(config_path="config", config_name="diffil", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
     from torchrl_diffil.analysis.curves import plot_run_learning_curve
-    from torchrl_diffil.trainers.config import config_from_dict
-    from torchrl_diffil.trainers.run import exit_on_user_error, register_config_envs, run_diffil
+    from torchrl_diffil.trainers.run import exit_on_user_error, run_config, run_diffil
 
     with exit_on_user_error():  # a bad value: one line on stderr, exit code 2
-        values = OmegaConf.to_container(cfg, resolve=True)
-        register_config_envs(values.get("envs"))  # your own envs, before the scenario names them
-        # config_from_dict refuses keys the schema does not know (hydra lets `+key=value` in)
-        run_cfg = config_from_dict(values)
+        run_cfg = run_config(OmegaConf.to_container(cfg, resolve=True))
         metrics = run_diffil(run_cfg)
     print(f"  learning curve: {plot_run_learning_curve(metrics, run_cfg.out_dir)}")
     return metrics

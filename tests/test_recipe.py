@@ -118,21 +118,20 @@ BAD_CONFIGS = [
 
 def _composed_error(overrides) -> str | None:
     """The message the recipe gives for ``overrides``, in this process: hydra composes the
-    recipe's config, then the schema and the value checks run, as ``recipes/diffil.py`` does
-    before any work (``None``: the config is valid)."""
+    recipe's config and :func:`run_config` checks it, as ``recipes/diffil.py`` does before any
+    work (``None``: the config is valid)."""
     from hydra import compose, initialize_config_dir
     from hydra.core.config_store import ConfigStore
     from omegaconf import OmegaConf
 
-    from torchrl_diffil.trainers.config import DIFFILRunConfig, config_from_dict, validate
-    from torchrl_diffil.trainers.run import register_config_envs, user_error_message
+    from torchrl_diffil.trainers.config import DIFFILRunConfig
+    from torchrl_diffil.trainers.run import run_config, user_error_message
 
     ConfigStore.instance().store(name="diffil_schema", node=DIFFILRunConfig)
     try:
         with initialize_config_dir(config_dir=str(RECIPE.parent / "config"), version_base="1.3"):
             values = OmegaConf.to_container(compose("diffil", overrides=list(overrides)), resolve=True)
-        register_config_envs(values.get("envs"))
-        validate(config_from_dict(values))
+        run_config(values)
     except Exception as err:  # noqa: BLE001 - every mistake must map to a message
         return user_error_message(err) or f"not a user error: {err!r}"
     return None

@@ -20,7 +20,7 @@ from ..objectives.methods import method_label
 from .config import ConfigError, DIFFILRunConfig, validate
 
 __all__ = ["run_diffil", "make_logger", "check_writable", "user_error_message", "exit_on_user_error",
-           "run_hydra_main", "register_config_envs", "USER_ERROR_EXIT_CODE"]
+           "run_hydra_main", "register_config_envs", "run_config", "USER_ERROR_EXIT_CODE"]
 
 #: the exit code of a user's mistake (as ``argparse`` uses for bad arguments)
 USER_ERROR_EXIT_CODE = 2
@@ -38,6 +38,18 @@ def register_config_envs(envs) -> list[str]:
         return register_envs(load_envs_file(envs) if isinstance(envs, str) else envs)
     except (EnvRegistrationError, FileNotFoundError) as err:
         raise ConfigError(f"config key 'envs': {err}") from err
+
+
+def run_config(values: dict) -> DIFFILRunConfig:
+    """The recipe's composed config (a plain dict) as a validated :class:`DIFFILRunConfig`: its
+    ``envs`` registered first (a scenario may name them), keys the schema does not know refused
+    (hydra lets ``+key=value`` in), every value checked. A mistake is a :class:`ConfigError`."""
+    from .config import config_from_dict
+
+    register_config_envs(values.get("envs"))
+    cfg = config_from_dict(values)
+    validate(cfg)
+    return cfg
 
 
 def check_writable(path: Path) -> None:
