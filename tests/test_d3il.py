@@ -6,6 +6,7 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
+from _tiny import tiny_config
 from torchrl_diffil.data import FrameBuffer, relabel_frame_buffer
 from torchrl_diffil.modules.d3il import make_d3il_models
 from torchrl_diffil.objectives import BUFFER_NAMES
@@ -253,16 +254,9 @@ def test_positive_reward_sets_the_saturation_range():
 def test_one_epoch_of_the_trainer(tmp_path, data_dir):
     """The real trainer, one tiny epoch: the feature model trains for 3 of the 5 model steps,
     the reward discriminator for all; every logged loss is finite."""
-    from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
     from torchrl_diffil.trainers.imitation import ImitationTrainer
 
-    cfg = DIFFILRunConfig(
-        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5,
-                                model_batch_size=8, rl_train_num=5),
-        budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
-                            env_steps_per_epoch=50, eval_episodes=1, final_eval_episodes=1),
-        method="d3il", out_dir=str(tmp_path / "run"), data_dir=str(data_dir), progress=False, rl_batch_size=32,
-        threads_model=1, d3il=D3ILConfig(feature_steps=3, feature_batch_size=4))
+    cfg = tiny_config(tmp_path / "run", data_dir, "d3il", d3il=D3ILConfig(feature_steps=3, feature_batch_size=4))
     trainer = ImitationTrainer(cfg, cfg.out_dir)
     summary = trainer.run()
     row = trainer.history[0]

@@ -87,6 +87,10 @@ def test_same_seed_same_bytes():
     c = collect_transitions("re2", None, 60, episode="random", seed=4, progress=False)
     assert torch.equal(a["pixels"], b["pixels"]) and torch.equal(a["action"], b["action"])
     assert not torch.equal(a["pixels"], c["pixels"])
+    # stopping the last episode at the last row kept gives the same rows, without their time label
+    cut = collect_transitions("re2", None, 60, episode="random", seed=3, progress=False, whole_episodes=False)
+    assert torch.equal(a["pixels"], cut["pixels"]) and torch.equal(a["action"], cut["action"])
+    assert int(cut["episode_length"][-1]) < int(a["episode_length"][-1])  # the cut episode's rows seen
 
 
 def _rows(ep_lengths, frame_value_of=lambda e, t: e * 100 + t):

@@ -21,6 +21,7 @@ from torchrl_diffil.objectives.degail import (
 from torchrl_diffil.transforms import SequenceReward
 
 from _batches import BUFFERS
+from _tiny import tiny_config
 
 SIZE = 32
 LN2 = math.log(2.0)
@@ -265,16 +266,10 @@ def test_reward_transform_equals_bulk_relabel_and_head(loss):
 
 # ------------------------------------------------------------------------------- the trainer
 def test_one_epoch_of_the_real_trainer(tmp_path, data_dir):
-    from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
     from torchrl_diffil.trainers.imitation import ImitationTrainer
     from torchrl_diffil.trainers.learners import DeGAILLearner, learner_class
 
-    cfg = DIFFILRunConfig(
-        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5, model_batch_size=8,
-                                rl_train_num=5),
-        budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
-                            env_steps_per_epoch=50, eval_episodes=1, final_eval_episodes=1),
-        method="degail", out_dir=str(tmp_path / "run"), data_dir=str(data_dir), progress=False, rl_batch_size=32)
+    cfg = tiny_config(tmp_path / "run", data_dir, "degail")
     cfg.degail.mi_adapt_every = 2
     assert learner_class("degail") is DeGAILLearner
     trainer = ImitationTrainer(cfg, cfg.out_dir)

@@ -8,6 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from _tiny import tiny_config
 from torchrl_diffil.data import FrameBuffer, TRANSITION_KEYS
 from torchrl_diffil.objectives.gwil import (
     GWILLoss,
@@ -277,15 +278,9 @@ def test_learner_cache_survives_state_dict_and_checks_the_expert():
 
 # ------------------------------------------------------------------------------ the trainer
 def test_one_trainer_epoch(tmp_path, data_dir):
-    from torchrl_diffil.trainers.config import BudgetConfig, ScenarioConfig
     from torchrl_diffil.trainers.imitation import ImitationTrainer
 
-    cfg = DIFFILRunConfig(
-        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5,
-                                model_batch_size=8, rl_train_num=5),
-        budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
-                            env_steps_per_epoch=50, eval_episodes=1, final_eval_episodes=1),
-        method="gwil", out_dir=str(tmp_path / "run"), data_dir=str(data_dir), progress=False, rl_batch_size=32)
+    cfg = tiny_config(tmp_path / "run", data_dir, "gwil")
     trainer = ImitationTrainer(cfg, cfg.out_dir)
     assert set(trainer.buffers) == {"source_expert", "target_learner"}  # only B^SE is read
     trainer.run()

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from _batches import BUFFERS, diffil_batch
+from _tiny import tiny_config
 from torchrl_diffil.modules import make_diffil_models
 from torchrl_diffil.modules.networks import LabelNet
 from torchrl_diffil.objectives import DIFFILLoss
@@ -175,6 +176,7 @@ def test_feature_scale_on_known_features(monkeypatch):
     std = math.sqrt(4 / 7)  # unbiased
     assert out["features/frame_std"] == pytest.approx(std) and out["features/seq_std"] == pytest.approx(2 * std)
     assert out["features/frame_norm"] == pytest.approx(0.5)
+    assert out["features/frame_var_min"] == pytest.approx(0.5) and out["features/seq_var_min"] == pytest.approx(2.0)
     # the SE-TL gap in units of the spread does not change with the features' scale
     assert out["features/frame_gap_se_tl"] == pytest.approx(math.sqrt(7))
     assert out["features/seq_gap_se_tl"] == pytest.approx(math.sqrt(7))
@@ -211,16 +213,10 @@ def test_encoder_gradient_norms_one_per_encoder_side_term():
 
 
 def _tiny_trainer(tmp_path, data_dir, name, epochs=1, health_expert_steps=300, **kw):
-    from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
     from torchrl_diffil.trainers.imitation import ImitationTrainer
 
-    cfg = DIFFILRunConfig(
-        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5,
-                                model_batch_size=8, rl_train_num=5),
-        budget=BudgetConfig(name="smoke", health_expert_steps=health_expert_steps, epochs=epochs, dataset_size=300,
-                            tl_buffer_size=1000, tl_init_size=200, env_steps_per_epoch=50, eval_episodes=1,
-                            final_eval_episodes=1),
-        out_dir=str(tmp_path / name), data_dir=str(data_dir), progress=False, rl_batch_size=32, **kw)
+    cfg = tiny_config(tmp_path / name, data_dir, budget={"health_expert_steps": health_expert_steps, "epochs": epochs},
+                      **kw)
     return ImitationTrainer(cfg, cfg.out_dir)
 
 

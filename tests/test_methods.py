@@ -4,26 +4,21 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import torch
 
+from _tiny import RECIPE, ROOT, SMOKE_BUDGET, TINY_OVERRIDES, tiny_config
 from torchrl_diffil.objectives import BASELINE_NAMES, METHODS
-from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig, config_from_dict
+from torchrl_diffil.trainers.config import DIFFILRunConfig, config_from_dict
 from torchrl_diffil.trainers.imitation import ImitationTrainer
 from torchrl_diffil.trainers.learners import LEARNERS, learner_class
 
-ROOT = Path(__file__).resolve().parents[1]
-RECIPE = ROOT / "recipes" / "diffil.py"
-#: the recipe overrides of the tiny run below (same settings as _cfg)
-TINY = ["budget=smoke", "scenario=pend-to-cs", "scenario.model_train_num=5", "scenario.model_batch_size=8",
-        "scenario.rl_train_num=5", "rl_batch_size=32", "progress=false", "threads_model=1", "threads_rl=1",
-        "budget.final_eval_episodes=1"]
 
 
 #: per-method settings that keep the tiny run tiny (D3IL's feature step is the costliest)
-FAST = {"d3il": {"feature_batch_size": 2}}
+#: (D3IL's feature model freezes within epoch 1, so the resumed epoch continues it frozen)
+FAST = {"d3il": {"feature_batch_size": 2, "feature_steps": 3}}
 
 
 def _cfg(method, out_dir, data_dir, epochs=1, **kw):
@@ -31,13 +26,7 @@ def _cfg(method, out_dir, data_dir, epochs=1, **kw):
 
     if method == "d3il":
         kw["d3il"] = D3ILConfig(**FAST["d3il"])
-    return DIFFILRunConfig(
-        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5, model_batch_size=8,
-                                rl_train_num=5),
-        budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=epochs, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
-                            env_steps_per_epoch=50, eval_episodes=1, final_eval_every=1, final_eval_episodes=1),
-        method=method, out_dir=str(out_dir), data_dir=str(data_dir), progress=False, rl_batch_size=32,
-        threads_model=1, threads_rl=1, **kw)
+    return tiny_config(out_dir, data_dir, method, budget={"epochs": epochs}, **kw)
 
 
 def test_every_registered_method_has_a_learner():
@@ -56,6 +45,23 @@ def test_oracle_rewards_are_the_true_rewards(tmp_path, data_dir):
     row = trainer.health(rewards)
     assert row["reward/corr_true"] == pytest.approx(1.0)
     assert "reward/frac_near_zero" not in row  # no saturation flag for a reward without a learned range
+
+
+def test_evaluation_episodes_have_the_budgeted_length(tmp_path, data_dir, monkeypatch):
+    """``budget.eval_episode_steps`` cuts evaluation episodes (the smoke budget's 200 steps);
+    0 is the target's whole episode, as the paper evaluates."""
+    import torchrl_diffil.trainers.imitation as imitation
+
+    lengths = []
+    monkeypatch.setattr(imitation, "evaluate_policy",
+                        lambda env, policy, episodes, max_steps: lengths.append(max_steps) or [0.0] * episodes)
+    for steps in (7, 0):
+        trainer = ImitationTrainer(tiny_config(tmp_path / str(steps), data_dir, "oracle_sac",
+                                               budget={"eval_episode_steps": steps}), tmp_path / str(steps))
+        trainer.epoch = 1
+        assert trainer.evaluate()["eval/return_per_step"] == 0.0
+    assert SMOKE_BUDGET["eval_episode_steps"] == 100
+    assert lengths == [7, 7, 1000, 1000]  # the running-mean episode and the final-mean episode
 
 
 def _state(trainer):
@@ -81,7 +87,7 @@ def test_recipe_run_then_resume_equals_an_unbroken_run(method, tmp_path, data_di
     env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
     env.update({"MUJOCO_GL": "egl", "WANDB_MODE": "offline", "PYTHONWARNINGS": "ignore"})
     fast = [f"{method}.{k}={v}" for k, v in FAST.get(method, {}).items()]
-    res = subprocess.run([sys.executable, str(RECIPE), f"method={method}", *TINY, *fast, f"out_dir={out}",
+    res = subprocess.run([sys.executable, str(RECIPE), f"method={method}", *TINY_OVERRIDES, *fast, f"out_dir={out}",
                           f"data_dir={data_dir}"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     m = json.loads((out / "metrics.json").read_text())

@@ -5,16 +5,12 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 import torch
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
-RECIPE = ROOT / "recipes" / "diffil.py"
-TINY = ["budget=smoke", "scenario=pend-to-cs", "scenario.model_train_num=5", "scenario.model_batch_size=8",
-        "scenario.rl_train_num=10", "rl_batch_size=32", "progress=false"]
+from _tiny import RECIPE, ROOT, TINY_OVERRIDES as TINY
 
 
 def _run(args, timeout=600, env_extra=None, **kw):
@@ -113,6 +109,7 @@ BAD_CONFIGS = [
     (["critic_rows=expert"], "valid: domains, random"),
     (["budget.health_expert_steps=-1"], "budget.health_expert_steps"),
     (["sac_alpha_init=0"], "sac_alpha_init"),
+    (["budget.eval_episode_steps=-1"], "budget.eval_episode_steps"),
 ]
 
 
@@ -144,9 +141,9 @@ def test_bad_configs_each_get_their_message():
         assert got is not None and message in got, (override, got)
 
 
-# the command line, once per kind of mistake: a missing config group, a schema value, a
-# key hydra does not know, a type, an unparsable override
-@pytest.mark.parametrize("override, message", [BAD_CONFIGS[i] for i in (1, 6, 8, 9, 10)])
+# the command line, once per path a mistake takes to the user (each message is checked in process
+# above): hydra's composition, our value checks, hydra's override parser
+@pytest.mark.parametrize("override, message", [BAD_CONFIGS[i] for i in (1, 6, 10)])
 def test_bad_config_fails_before_work(tmp_path, override, message):
     """A user's mistake: one clear line on stderr, exit code 2, no traceback, nothing built."""
     out = tmp_path / "bad"

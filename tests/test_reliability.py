@@ -3,18 +3,13 @@ that are not ours fail to load cleanly."""
 import pytest
 import torch
 
+from _tiny import tiny_config
 from torchrl_diffil.trainers.common import atomic_save, safe_load
-from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
 from torchrl_diffil.trainers.imitation import ImitationTrainer, NonFiniteError
 
 
 def _cfg(tmp_path, data_dir, epochs=1, **kw):
-    return DIFFILRunConfig(
-        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5,
-                                model_batch_size=8, rl_train_num=5),
-        budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=epochs, dataset_size=300, tl_buffer_size=1000,
-                            tl_init_size=200, env_steps_per_epoch=50, eval_episodes=1),
-        out_dir=str(tmp_path / "run"), data_dir=str(data_dir), progress=False, rl_batch_size=32, **kw)
+    return tiny_config(tmp_path / "run", data_dir, budget={"epochs": epochs}, **kw)
 
 
 def test_nan_loss_stops_with_its_name_and_keeps_checkpoint(tmp_path, data_dir, monkeypatch):

@@ -10,6 +10,7 @@ import pytest
 import torch
 import yaml
 
+from _tiny import SMOKE_BUDGET
 from torchrl_diffil.envs.scenarios import scenario_envs
 from torchrl_diffil.trainers.config import (FAMILY_DEFAULTS, SCENARIO_HYPERPARAMETERS, ConfigError, config_from_dict,
                                             validate)
@@ -91,8 +92,8 @@ def test_the_learner_env_and_its_initial_buffer_see_the_target_shift(tmp_path, d
     from torchrl_diffil.transforms import ColourPermute
 
     cfg = DIFFILRunConfig(scenario=ScenarioConfig(**SHIFTED), method="oracle_sac", data_dir=str(data_dir),
-                          budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=1, dataset_size=300, tl_buffer_size=1000,
-                                              tl_init_size=50), out_dir=str(tmp_path / "run"), progress=False)
+                          budget=BudgetConfig(**{**SMOKE_BUDGET, "tl_init_size": 50}), out_dir=str(tmp_path / "run"),
+                          progress=False)
     trainer = ImitationTrainer(validate(cfg), cfg.out_dir)
     assert find_transform(trainer.env, ColourPermute).order == "brg"
     trainer.fill_initial_target_learner()

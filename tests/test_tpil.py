@@ -7,6 +7,7 @@ import torch
 from tensordict import TensorDict
 
 from _batches import BUFFERS, diffil_batch
+from _tiny import tiny_config
 from torchrl_diffil.data.buffer import FrameBuffer, relabel_frame_buffer
 from torchrl_diffil.modules.networks import concat_sequence_features
 from torchrl_diffil.modules.tpil import make_tpil_models
@@ -209,16 +210,9 @@ def test_reward_max_follows_the_reward_kind(models):
 
 # --- the learner and the trainer ---------------------------------------------------------------
 def _cfg(tmp_path, data_dir=None, **tpil):
-    from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
     from torchrl_diffil.trainers.learners import TPILConfig
 
-    return DIFFILRunConfig(
-        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", model_train_num=5,
-                                model_batch_size=8, rl_train_num=5),
-        budget=BudgetConfig(name="smoke", health_expert_steps=300, epochs=1, dataset_size=300, tl_buffer_size=1000, tl_init_size=200,
-                            env_steps_per_epoch=50, eval_episodes=1, final_eval_episodes=1),
-        method="tpil", out_dir=str(tmp_path / "run"), data_dir=str(data_dir or tmp_path), progress=False,
-        rl_batch_size=32, tpil=TPILConfig(**tpil))
+    return tiny_config(tmp_path / "run", data_dir or tmp_path, "tpil", tpil=TPILConfig(**tpil))
 
 
 def test_a_model_step_updates_every_network_once_and_skips_on_a_failed_check(tmp_path):

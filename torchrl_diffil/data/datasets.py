@@ -56,14 +56,16 @@ def default_data_dir() -> Path:
 @torch.no_grad()
 def collect_transitions(env_id: str, policy, size: int, *, episode: str = "expert", seed: int = 0,
                         image_size: int | None = None, progress: bool = True, desc: str = "",
-                        shifts=None) -> TensorDict:
+                        shifts=None, whole_episodes: bool = True) -> TensorDict:
     """Roll out ``policy`` (``None``: uniform random actions) for ``size`` transitions.
 
     Whole episodes of the table's length for ``episode`` (``"expert"`` or ``"random"``)
     are collected; the last one is cut to reach exactly ``size`` rows, keeping its true
     ``episode_length`` (so the time label ``t/H`` stays right). Expert policies act
     deterministically (the mean action of a SAC expert). ``shifts``: the visual shifts of the
-    rendered frames (:func:`~torchrl_diffil.envs.make_env`).
+    rendered frames (:func:`~torchrl_diffil.envs.make_env`). ``whole_episodes=False`` stops the
+    last episode at the last row kept (the same rows; its ``episode_length`` is then the rows
+    seen): for rows that carry no time label, such as ``B^TL``'s.
     """
     env = make_env(env_id, seed=seed, episode=episode, image_size=image_size, shifts=shifts)
     H = ENV_SPECS[env_id].episode_length(episode)
@@ -77,7 +79,7 @@ def collect_transitions(env_id: str, policy, size: int, *, episode: str = "exper
     t0 = time.time()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         while n < size:
-            td = env.rollout(H, policy, break_when_any_done=True)
+            td = env.rollout(H if whole_episodes else min(H, size - n), policy, break_when_any_done=True)
             rows = transitions_from_rollout(td)
             chunks.append(rows)
             n += rows.shape[0]

@@ -109,6 +109,8 @@ class BudgetConfig:
     final_eval_every: int = 6
     final_eval_episodes: int = 10
     health_expert_steps: int = 1_000
+    #: steps per evaluation episode; 0: the target's whole episode (the paper's evaluation)
+    eval_episode_steps: int = 0
 
 
 @dataclass
@@ -204,7 +206,10 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
         v = getattr(b, f.name)
         if f.name == "name":
             continue
-        if f.name in ("tl_init_size", "health_expert_steps"):
+        if f.name == "eval_episode_steps":
+            if v < 0:
+                _fail("budget.eval_episode_steps", v, "must be >= 0 (0: the target's whole episode)")
+        elif f.name in ("tl_init_size", "health_expert_steps"):
             if v < 0:
                 _fail(f"budget.{f.name}", v, "must be >= 0 (0: none)")
         elif v <= 0:

@@ -173,12 +173,13 @@ class ImitationTrainer:
 
     # ------------------------------------------------------------------------------ B^TL
     def fill_initial_target_learner(self) -> None:
-        """``B^TL`` starts with random target transitions (paper B.1), learner episode length."""
+        """``B^TL`` starts with random target transitions (paper B.1), learner episode length
+        (the learner's rows carry no time label, so no episode is rolled out past the rows kept)."""
         n = self.cfg.budget.tl_init_size
         if n:
             rows = collect_transitions(self.target, None, n, episode="learner", seed=self.cfg.seed + 1,
                                        image_size=self.image_size, progress=self.cfg.progress, desc="B^TL init",
-                                       shifts=self.cfg.scenario.target_shifts)
+                                       shifts=self.cfg.scenario.target_shifts, whole_episodes=False)
             self.tl_replay.extend(rows)
 
     def collect(self) -> None:
@@ -363,7 +364,7 @@ class ImitationTrainer:
         the paper) and ``budget.final_eval_episodes`` every ``budget.final_eval_every`` epochs
         and at the last one."""
         b = self.cfg.budget
-        H = ENV_SPECS[self.target].expert_episode_length
+        H = b.eval_episode_steps or ENV_SPECS[self.target].expert_episode_length
         # seeded from the epoch: a resumed run evaluates from the same starts as an unbroken one
         self.eval_env.set_seed(self.cfg.seed + 10_000 + self.epoch)
         out = {}

@@ -12,3 +12,4 @@ eval_episodes: 1
 final_eval_every: 10      # every this many epochs (and at the end): the policy's mean over
 final_eval_episodes: 10    # this many deterministic episodes, beside the running last-10 mean
 health_expert_steps: 2000   # target-expert steps the learned reward scores each epoch ("reward exploited" check, evaluation only; 0: off)
+eval_episode_steps: 0      # 0: the target's whole episode, as the paper evaluates

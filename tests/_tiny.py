@@ -1,0 +1,26 @@
+"""The tiny run the trainer tests share: the recipe's smoke budget (read from its YAML, so the
+tests and ``budget=smoke`` cannot drift apart) on pend-to-cs with a few model and SAC steps."""
+from pathlib import Path
+
+import yaml
+
+from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "diffil.py"
+SMOKE_BUDGET = yaml.safe_load((ROOT / "recipes" / "config" / "budget" / "smoke.yaml").read_text())
+TINY_SCENARIO = dict(id="pend-to-cs", source="pend", target="cs", model_train_num=5, model_batch_size=8,
+                     rl_train_num=5)
+#: the same run as recipe overrides
+TINY_OVERRIDES = ["budget=smoke", "scenario=pend-to-cs", "scenario.model_train_num=5", "scenario.model_batch_size=8",
+                  "scenario.rl_train_num=5", "rl_batch_size=32", "progress=false", "threads_model=1",
+                  "threads_rl=1"]
+
+
+def tiny_config(out_dir, data_dir, method: str = "diffil", budget: dict | None = None,
+                scenario: dict | None = None, **kw) -> DIFFILRunConfig:
+    """``budget`` / ``scenario``: fields changed from the tiny run's; ``kw``: run-level fields."""
+    kw = {"progress": False, "rl_batch_size": 32, "threads_model": 1, "threads_rl": 1, **kw}
+    return DIFFILRunConfig(scenario=ScenarioConfig(**{**TINY_SCENARIO, **(scenario or {})}),
+                           budget=BudgetConfig(**{**SMOKE_BUDGET, **(budget or {})}), method=method,
+                           out_dir=str(out_dir), data_dir=str(data_dir), **kw)
