@@ -51,7 +51,8 @@ PER_EPOCH_KEYS = (
     "labels/max_mode_gap", "labels/product_target_learner_eval", "labels/product_target_learner_train",
     "labels/product_source_expert_eval", "grad_encoder/generator", "grad_encoder/reconstruction",
     "grad_encoder/consistency", "grad_encoder/label_seq", "features/frame_std", "features/seq_std",
-    "features/frame_gap_se_tl", "features/seq_gap_se_tl", "reward/learner_per_step", "reward/expert_per_step",
+    "features/frame_gap_se_tl", "features/seq_gap_se_tl", "features/frame_var_min", "features/seq_var_min",
+    "reward/learner_per_step", "reward/expert_per_step",
     "reward/true_progress", "memory/peak_rss_mib", "health/flags", "health/verdict",
 )
 

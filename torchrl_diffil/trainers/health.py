@@ -175,7 +175,9 @@ def feature_scale(loss, tensordict) -> dict:
     ``features/<kind>_std``: mean over dimensions of the batch standard deviation of the four
     buffers' features together (what the critics' input BatchNorm divides by in training mode);
     ``features/<kind>_norm``: their mean L2 norm; ``features/<kind>_gap_se_tl``: the distance
-    between the ``B^SE`` and ``B^TL`` feature means in units of that spread. A spread that shrinks
+    between the ``B^SE`` and ``B^TL`` feature means in units of that spread;
+    ``features/<kind>_var_min``: the smallest per-dimension batch variance (biased, as BatchNorm
+    normalises with), the one the BatchNorm eps could matter for (torch 1e-5, Keras 1e-3). A spread that shrinks
     while the gap holds makes the BatchNorm'd critics steeper in the raw features, which is one
     reading of a gradient penalty that creeps up before a critic diverges (docs/stability.md).
     """
@@ -192,6 +194,7 @@ def feature_scale(loss, tensordict) -> dict:
         out[f"features/{kind}_std"] = float(std)
         out[f"features/{kind}_norm"] = float(z.norm(dim=-1).mean())
         out[f"features/{kind}_gap_se_tl"] = float(gap / std)
+        out[f"features/{kind}_var_min"] = float(z.var(dim=0, unbiased=False).min())
     return out
 
 
