@@ -48,7 +48,7 @@ def main(argv=None) -> dict:
     p.add_argument("--batches", type=int, default=8)
     a = p.parse_args(argv)
     torch.set_num_threads(1)
-    run = Path(a.run_dir)
+    run = Path(a.run_dir).resolve()
     metrics = json.loads((run / "metrics.json").read_text())
     cfg = config_from_dict(metrics["config"])
     cfg.progress = False
@@ -56,7 +56,7 @@ def main(argv=None) -> dict:
     trainer.load_checkpoint(run / "checkpoint.pt")
     if trainer.learner.batch_keys is None or not hasattr(trainer.learner.loss, "encode"):
         raise SystemExit(f"{run}: method {cfg.method!r} has no BatchNorm'd feature nets to check")
-    out = {"run": str(run.relative_to(ROOT) if run.resolve().is_relative_to(ROOT) else run),
+    out = {"run": str(run.relative_to(ROOT) if run.is_relative_to(ROOT) else run),
            "epoch": int(metrics["epochs_done"]), "batches": a.batches,
            "rows_per_batch": 4 * cfg.scenario.model_batch_size}
     feats = {"frame": [], "seq": []}

@@ -110,6 +110,8 @@ BAD_CONFIGS = [
     (["budget.health_expert_steps=-1"], "budget.health_expert_steps"),
     (["sac_alpha_init=0"], "sac_alpha_init"),
     (["budget.eval_episode_steps=-1"], "budget.eval_episode_steps"),
+    (["batchnorm_eps=0"], "batchnorm_eps"),
+    (["batchnorm_momentum=1.5"], "batchnorm_momentum"),
 ]
 
 

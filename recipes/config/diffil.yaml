@@ -36,6 +36,8 @@ on_nan: stop              # stop | skip
 reward_batchnorm: recalibrated  # label-net BatchNorm statistics for the reward: recalibrated on the current
                           # features each epoch | running (torch's EMA, which lagged the features; docs/stability.md)
 batchnorm_recalibration_batches: 4   # recalibrated: model batches of all four buffers the statistics come from
+batchnorm_eps: 1.0e-5     # the critics' and label nets' input BatchNorm: torch's defaults; the authors'
+batchnorm_momentum: 0.1   # Keras layers use eps 1e-3 and momentum 0.99 (= 0.01 here); docs/stability.md
 health_grad_every: 5      # every n epochs: gradient norm each loss term sends into the encoder (0: off)
 envs: null                # your own envs (torchrl_diffil.envs.register_envs entries, or a YAML file of them),
                           # registered before the scenario is checked: see the README, "bring your own domain pair"

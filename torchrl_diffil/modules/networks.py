@@ -276,13 +276,17 @@ class _BatchNormMLP(nn.Module):
     output, ``[..., 1]``. In training mode BatchNorm normalises with the statistics of the
     whole call, so callers pass everything that should share statistics (e.g. source and
     target features) in **one** call.
+
+    ``batchnorm_eps`` / ``batchnorm_momentum``: torch's defaults (1e-5, 0.1); the authors' Keras
+    layers use eps 1e-3 and momentum 0.99, which is torch's 0.01 (docs/stability.md).
     """
 
-    def __init__(self, in_dim: int, *, negative_slope: float = 0.01) -> None:
+    def __init__(self, in_dim: int, *, negative_slope: float = 0.01, batchnorm_eps: float = 1e-5,
+                 batchnorm_momentum: float = 0.1) -> None:
         super().__init__()
         self.in_dim = in_dim
         self.net = nn.Sequential(
-            nn.BatchNorm1d(in_dim),
+            nn.BatchNorm1d(in_dim, eps=batchnorm_eps, momentum=batchnorm_momentum),
             nn.Linear(in_dim, 400),
             nn.LeakyReLU(negative_slope),
             nn.Linear(400, 300),
@@ -321,6 +325,8 @@ class WGANCritic(_BatchNormMLP):
     Args:
         in_dim (int): ``feature_dim`` for ``D_f``, ``seq_len * feature_dim`` for ``D_s``.
         negative_slope (float, optional): LeakyReLU slope. Defaults to ``0.01``.
+        batchnorm_eps, batchnorm_momentum (float, optional): the input BatchNorm's; torch's
+            defaults (``1e-5``, ``0.1``).
     """
 
 
@@ -333,6 +339,8 @@ class LabelNet(_BatchNormMLP):
     Args:
         in_dim (int): ``feature_dim`` for ``F_f``, ``seq_len * feature_dim`` for ``F_s``.
         negative_slope (float, optional): LeakyReLU slope. Defaults to ``0.01``.
+        batchnorm_eps, batchnorm_momentum (float, optional): the input BatchNorm's; torch's
+            defaults (``1e-5``, ``0.1``).
     """
 
 
@@ -499,6 +507,8 @@ def make_diffil_models(
     *,
     channels_last: bool = False,
     negative_slope: float = 0.01,
+    batchnorm_eps: float = 1e-5,
+    batchnorm_momentum: float = 0.1,
 ) -> DIFFILModels:
     """Builds the seven DIFF-IL networks of paper Table A.1.
 
@@ -508,6 +518,9 @@ def make_diffil_models(
         seq_len (int, optional): frames per sequence ``L``. Defaults to ``4``.
         channels_last (bool, optional): ``channels_last`` convolutions (faster on CPU).
         negative_slope (float, optional): LeakyReLU slope of every network. Defaults to ``0.01``.
+        batchnorm_eps, batchnorm_momentum (float, optional): the input BatchNorm of the critics
+            and label nets. Defaults to torch's ``1e-5`` and ``0.1``; the authors' Keras layers
+            use ``1e-3`` and ``0.01`` (Keras' 0.99).
 
     Examples:
         >>> models = make_diffil_models(32)
@@ -515,14 +528,15 @@ def make_diffil_models(
         128
     """
     conv_kwargs = dict(channels_last=channels_last, negative_slope=negative_slope)
+    head_kwargs = dict(negative_slope=negative_slope, batchnorm_eps=batchnorm_eps, batchnorm_momentum=batchnorm_momentum)
     seq_dim = seq_len * feature_dim
     return DIFFILModels(
         encoder=Encoder(image_size, feature_dim, **conv_kwargs),
         decoder_source=Decoder(image_size, feature_dim, **conv_kwargs),
         decoder_target=Decoder(image_size, feature_dim, **conv_kwargs),
-        critic_frame=WGANCritic(feature_dim, negative_slope=negative_slope),
-        critic_seq=WGANCritic(seq_dim, negative_slope=negative_slope),
-        label_frame=LabelNet(feature_dim, negative_slope=negative_slope),
-        label_seq=LabelNet(seq_dim, negative_slope=negative_slope),
+        critic_frame=WGANCritic(feature_dim, **head_kwargs),
+        critic_seq=WGANCritic(seq_dim, **head_kwargs),
+        label_frame=LabelNet(feature_dim, **head_kwargs),
+        label_seq=LabelNet(seq_dim, **head_kwargs),
         seq_len=seq_len,
     )

@@ -142,6 +142,9 @@ class DIFFILRunConfig:
     health_grad_every: int = 5
     reward_batchnorm: str = "recalibrated"
     batchnorm_recalibration_batches: int = 4
+    # the critics' and label nets' input BatchNorm: torch's defaults; the authors' Keras: 1e-3, 0.01
+    batchnorm_eps: float = 1e-5
+    batchnorm_momentum: float = 0.1
     # your own envs: register_envs entries or a YAML file of them (the recipe registers them first)
     envs: Any = None
     # the comparison methods' own hyperparameters (read only when method=<that method>)
@@ -235,6 +238,10 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
         _fail("critic_rows", cfg.critic_rows, f"valid: {', '.join(CRITIC_ROWS)}")
     if cfg.reward_batchnorm not in ("running", "recalibrated"):
         _fail("reward_batchnorm", cfg.reward_batchnorm, "valid: running, recalibrated")
+    if not cfg.batchnorm_eps > 0:
+        _fail("batchnorm_eps", cfg.batchnorm_eps, "must be > 0")
+    if not 0 < cfg.batchnorm_momentum <= 1:
+        _fail("batchnorm_momentum", cfg.batchnorm_momentum, "must be in (0, 1] (torch's convention: the weight of the new batch)")
     if cfg.batchnorm_recalibration_batches <= 0:
         _fail("batchnorm_recalibration_batches", cfg.batchnorm_recalibration_batches, "must be positive")
     if cfg.logger not in ("csv", "wandb", "none"):

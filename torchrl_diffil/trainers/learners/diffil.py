@@ -22,7 +22,8 @@ def build_models_and_losses(cfg, image_size: int) -> tuple[DIFFILModels, DIFFILL
     says (on CPU). Shared by the learner and the analysis that rebuilds a run from its directory."""
     s = cfg.scenario
     # channels_last: same numbers (to float rounding, tested), faster CNNs on CPU
-    models = make_diffil_models(image_size, channels_last=cfg.channels_last)
+    models = make_diffil_models(image_size, channels_last=cfg.channels_last, batchnorm_eps=cfg.batchnorm_eps,
+                                batchnorm_momentum=cfg.batchnorm_momentum)
     loss = DIFFILLoss.from_method(
         cfg.method, models, lambda_disc=s.lambda_disc, lambda_gen=s.lambda_gen,
         lambda_recon=s.lambda_recon, reconstruction_scale=cfg.reconstruction_scale, lambda_fcon=s.lambda_fcon,
