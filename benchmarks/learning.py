@@ -126,9 +126,10 @@ def cmd_summarize(a, extra):
         "config": m["config"], "machine": {"platform": platform.platform(), "processor": platform.machine()},
     }
     result = RESULTS / f"learning_{_name(a)}.json"
-    # why a run stopped before its planned epochs: given once, kept by later summaries of the same run
+    # why a run stopped before its planned epochs: given once, kept by later summaries of the same
+    # run until a resumption completes it
     previous = json.loads(result.read_text()).get("stop_reason") if result.exists() else None
-    summary["stop_reason"] = a.stopped if a.stopped is not None else previous
+    summary["stop_reason"] = a.stopped if a.stopped is not None else (None if summary["complete"] else previous)
     RESULTS.mkdir(parents=True, exist_ok=True)
     result.write_text(json.dumps(summary, indent=2))
     if "diffil" in paper:

@@ -30,9 +30,9 @@ def _metrics(epochs: int, planned: int = 300) -> dict:
             "config": {}}
 
 
-def _summarize(learning, tmp_path, epochs, *flags):
+def _summarize(learning, tmp_path, epochs, *flags, planned=300):
     (tmp_path / "run" / "seed0").mkdir(parents=True, exist_ok=True)
-    (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(_metrics(epochs)))
+    (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(_metrics(epochs, planned)))
     a = learning.argparse.Namespace(scenario="pend-to-pend", method="diffil", seed=0, tag="t", stopped=None)
     for f in flags:
         a.stopped = f
@@ -52,6 +52,9 @@ def test_stop_reason_is_kept_and_shown(learning, tmp_path, capsys):
     assert _summarize(learning, tmp_path, 5, "")["stop_reason"] == ""
     learning.cmd_table(None, ["pend-to-pend_t"])
     assert capsys.readouterr().out.strip().endswith("| 5 of 300 epochs so far |")
+    # a reason given at a stop is dropped once a resumption completes the run
+    assert _summarize(learning, tmp_path, 6, "machine time")["stop_reason"] == "machine time"
+    assert _summarize(learning, tmp_path, 8, planned=8)["stop_reason"] is None
 
 
 def test_curves_figure(learning, tmp_path):
