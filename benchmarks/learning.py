@@ -186,9 +186,12 @@ def cmd_report(a, extra):
 
 
 def cmd_study(a, extra):
-    """The stability study's table (docs/stability.md) from committed result JSONs (``extra``: names)."""
+    """The stability study's table (docs/stability.md) from committed result JSONs (``extra``: names);
+    with ``--upto N`` every run as it stood at epoch N (screens beside longer runs at equal epochs)."""
     sys.path.insert(0, str(ROOT))
     from torchrl_diffil.trainers.health import is_failure
+
+    upto = getattr(a, "upto", None)
 
     print("| run | seed | epochs | last-10 mean | 10-episode mean (epoch) | max W_seq | max GP | mean label-mode gap "
           "| reward near 0 (mean share) | corr. with true reward (last 10 ep.) | epochs flagged: failures "
@@ -196,7 +199,12 @@ def cmd_study(a, extra):
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name in extra:
         r = json.loads((RESULTS / f"learning_{name}.json").read_text())
-        rows = r["per_epoch"]
+        rows = [x for x in r["per_epoch"] if upto is None or x["epoch"] <= upto]
+        last10 = r["final_return_last10_mean"] if upto is None else rows[-1]["eval/last10_mean"]
+        fe = r.get("final_eval")
+        if upto is not None:  # the last 10-episode evaluation up to that epoch
+            fe = next(({"mean": x["eval/final_mean"], "epoch": x["epoch"]} for x in reversed(rows)
+                       if x.get("eval/final_mean") is not None), None)
 
         def col(key, rows=rows):
             return [x[key] for x in rows if x.get(key) is not None]
@@ -204,7 +212,6 @@ def cmd_study(a, extra):
         def fmt(v, f="{:.2f}"):
             return "–" if v is None else f.format(v)
 
-        fe = r.get("final_eval")
         final = f"{fe['mean']:.1f} ({fe['epoch']})" if fe else "–"
         corr = col("reward/corr_true", rows[-10:])
         gaps, zeros = col("labels/max_mode_gap"), col("reward/frac_near_zero")
@@ -214,7 +221,7 @@ def cmd_study(a, extra):
         # '–' for runs that predate the target-expert check
         exploited = (sum(1 for v in verdicts if any(f.startswith("reward exploited") for f in v))
                      if col("reward/expert_per_step") else None)
-        print(f"| {name} | {r['seed']} | {r['epochs_done']} | {r['final_return_last10_mean']:.1f} "
+        print(f"| {name} | {r['seed']} | {len(rows)} | {last10:.1f} "
               f"| {final} "
               f"| {fmt(max(col('model/wasserstein_seq'), default=None), '{:.3g}')} "
               f"| {fmt(max(col('model/gradient_penalty'), default=None), '{:.3g}')} "
@@ -321,6 +328,7 @@ def main():
     p.add_argument("--tag", default="", help="names a variant run (its own run dir and result files)")
     p.add_argument("--stopped", default=None, metavar="REASON",
                    help="summarize: why the run was stopped before its planned epochs (kept by later summaries; '' clears)")
+    p.add_argument("--upto", type=int, default=None, metavar="EPOCH", help="study: every run as it stood at this epoch")
     argv = sys.argv[1:]
     extra = []
     if "--" in argv:

@@ -86,6 +86,9 @@ def test_study_counts_exploited_epochs_and_marks_runs_before_the_check(learning,
     capsys.readouterr()
     learning.cmd_study(None, ["pend-to-pend_t"])
     assert capsys.readouterr().out.strip().splitlines()[-1].endswith("| 1 of 3 | 1 |")
+    # as it stood at epoch 1: one epoch, its running mean, no exploited epoch yet
+    learning.cmd_study(learning.argparse.Namespace(upto=1), ["pend-to-pend_t"])
+    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("| pend-to-pend_t | 0 | 1 | 5.0 | – |")
 
 
 def test_report_reads_result_jsons_once_the_run_directory_is_gone(learning, tmp_path):
