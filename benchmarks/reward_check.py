@@ -12,7 +12,11 @@ Writes ``benchmarks/results/reward_check_<name>.json``: per group the mean learn
 step, the mean learned and true episode returns; the share of (expert, random) episode pairs
 whose learned reward per step is ordered as their true reward per step (0.5: no better than
 chance; per step because random episodes are shorter); and the rank correlation of the learned
-with the true reward per step over all scored episodes.
+with the true reward per step over all scored episodes. For a pole target (cs, pend) each group's
+steps are also split by the pole's true state after the step, up (cos θ > 0.8) / down
+(cos θ < −0.8) / between, still (|θ̇| < 1 rad/s) or moving, with the share of steps and the mean
+learned reward, ``F_f`` and ``F_s`` in each: what the reward pays for, and which label says so;
+for a pole source the same for the source expert's own episodes (``source_expert_pole_states``).
 """
 from __future__ import annotations
 
@@ -27,6 +31,37 @@ sys.path.insert(0, str(ROOT))
 from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
 
 use_recipe_defaults()  # before the env modules import mujoco
+
+#: where a pole target's dm_control observation holds cos θ (1: upright) and θ̇
+POLE_STATE = {"cs": (1, 4), "pend": (0, 2)}
+
+
+def _pole_states(episodes, analysed, pole) -> dict:
+    import numpy as np
+
+    next_obs = np.concatenate([e.buffer.data["next_observation"][e.rows].float().numpy() for e in episodes])
+    # transition t is scored at o_t+1: the labels of the frames after each step
+    per_step = {"learned_per_step": np.concatenate([r["reward"] for r in analysed]),
+                "frame_label": np.concatenate([r["frame_label"][1:] for r in analysed]),
+                "seq_label": np.concatenate([r["seq_label"][1:] for r in analysed])}
+    return pole_state_bins(next_obs, per_step, *pole)
+
+
+def pole_state_bins(next_obs, per_step: dict, cos_index: int, vel_index: int) -> dict:
+    """Share of steps and the mean of each ``per_step`` series (e.g. the learned reward) per pole
+    state after the step (up/down/between x still/moving)."""
+    import numpy as np
+
+    cos, vel = next_obs[:, cos_index], np.abs(next_obs[:, vel_index])
+    height = np.where(cos > 0.8, "up", np.where(cos < -0.8, "down", "between"))
+    motion = np.where(vel < 1.0, "still", "moving")
+    out = {}
+    for h in ("up", "between", "down"):
+        for m in ("still", "moving"):
+            sel = (height == h) & (motion == m)
+            out[f"{h}_{m}"] = {"share": float(sel.mean()),
+                               **{k: float(v[sel].mean()) if sel.any() else None for k, v in per_step.items()}}
+    return out
 
 
 def main(argv=None) -> dict:
@@ -60,6 +95,7 @@ def main(argv=None) -> dict:
     }
     out = {"run_dir": str(Path(a.run_dir)), "scenario": s.id, "seed": cfg.seed, "epoch": run.epoch, "groups": {}}
     scored = {}
+    pole = POLE_STATE.get(run.target)
     for name, episodes in groups.items():
         rows = [episode_analysis(run, e) for e in episodes]
         learned = np.array([r["reward"].sum() for r in rows])
@@ -73,6 +109,14 @@ def main(argv=None) -> dict:
             "learned_return_mean": float(learned.mean()) if len(rows) else None,
             "true_return_mean": float(true.mean()) if len(rows) else None,
         }
+        if pole and rows:
+            out["groups"][name]["pole_states"] = _pole_states(episodes, rows, pole)
+    # the same breakdown on the source expert's own episodes: what the labels learned in its domain
+    source_pole = POLE_STATE.get(run.source)
+    if source_pole:
+        episodes = [e for e in buffer_episodes(run.buffers["source_expert"]) if e.complete][: a.episodes]
+        out["source_expert_pole_states"] = _pole_states(episodes, [episode_analysis(run, e) for e in episodes],
+                                                        source_pole)
     le, te = scored["target_expert"]
     lr, tr = scored["target_random"]
     # pairs the true reward per step orders (expert above random): the share the learned one orders alike
