@@ -269,3 +269,37 @@ def test_a_registered_env_with_another_camera_gets_another_dataset(tmp_path):
     assert len([d for d in tmp_path.iterdir() if d.is_dir()]) == 2
     assert torch.equal(near.data["observation"], far.data["observation"])  # the same episodes
     assert not torch.equal(near.data["pixels"], far.data["pixels"])  # seen from elsewhere
+
+
+def test_a_camera_that_tracks_a_body_keeps_it_centred():
+    """``camera.track_body``: the free camera's lookat x follows the body, so the cart (and the
+    pole's pivot) stays in the middle of the frame wherever the cart is on its rail."""
+    import mujoco
+
+    from torchrl_diffil.envs import find_transform
+    from torchrl_diffil.transforms import MujocoRender
+
+    cs_track = {"id": "cs_track", "dm_control": {"domain": "cartpole", "task": "swingup"}, "state_dim": 5,
+                "action_dim": 1, "image_size": 64, "expert_episode_length": 1000, "random_episode_length": 200,
+                "family": "pendulum", "camera": {"lookat": [0.0, 0.0, 1.0], "distance": 4.6, "track_body": "cart"}}
+    with pytest.raises(EnvRegistrationError, match=r"camera track_body 'wagon' is not a body of the model; its "
+                                                   r"bodies: \['world', 'cart', 'pole_1'\]"):
+        register_envs([{**cs_track, "camera": {"track_body": "wagon"}}])
+    register_envs([cs_track])
+
+    def cart_column(env_id):  # the mean column of the orange cart-and-pole pixels, per cart position
+        env = make_env(env_id, seed=0, image_size=64)
+        env.reset()
+        render, backend = find_transform(env, MujocoRender), env.base_env.backend
+        cols = []
+        for x in (-1.5, 0.0, 1.5):
+            backend.data.qpos[0] = x
+            mujoco.mj_forward(backend.model, backend.data)
+            rgb = render.render().float()
+            orange = (rgb[0] > 150) & (rgb[2] < 120)
+            cols.append(float(orange.nonzero()[:, 1].float().mean()))
+        return cols
+
+    fixed, tracked = cart_column("cs"), cart_column("cs_track")
+    assert fixed[2] - fixed[0] > 30  # the fixed camera sees the cart move across the frame
+    assert max(tracked) - min(tracked) < 2 and abs(tracked[1] - 31.5) < 3

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from ..transforms.pixels import tracked_body
+
 __all__ = ["Camera", "Backend", "DMCBackend", "GymBackend", "ReacherBackend", "reacher_mjcf",
            "REACHER_TARGETS", "PhysicsInstability", "DMControlTask", "GymnasiumTask", "default_camera"]
 
@@ -33,7 +35,9 @@ class Camera:
     """A camera: either a named model camera, or a free camera fixed in the world.
 
     The free camera is a ``mujoco.MjvCamera`` looking at ``lookat`` from ``distance`` metres,
-    at ``azimuth`` / ``elevation`` degrees. It never moves (it does not track the agent).
+    at ``azimuth`` / ``elevation`` degrees. It never moves, unless ``track_body`` names a body:
+    then its ``lookat`` x follows that body's world x every frame (``lookat[0]`` becomes an offset),
+    e.g. ``track_body="cart"`` keeps the cartpole's pivot centred as the pendulum's is.
     """
 
     name: str | None = None
@@ -41,6 +45,7 @@ class Camera:
     distance: float = 1.0
     azimuth: float = 90.0
     elevation: float = 0.0
+    track_body: str | None = None
 
     def make(self, model: mujoco.MjModel):
         """Return what ``mujoco.Renderer.update_scene(camera=...)`` accepts."""
@@ -202,6 +207,7 @@ def _camera_of(camera: Camera | None, model: mujoco.MjModel) -> Camera:
     if camera.name is not None and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera.name) < 0:
         names = [model.camera(i).name for i in range(model.ncam)]
         raise ValueError(f"camera {camera.name!r} is not a camera of the model; its cameras: {names}")
+    tracked_body(camera, model)
     return camera
 
 

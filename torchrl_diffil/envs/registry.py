@@ -31,7 +31,8 @@ process (a recipe) registers its envs at start-up. A YAML entry::
         expert_episode_length: 1000
         random_episode_length: 200
         family: pendulum                   # pendulum | mujoco
-        camera: {lookat: [0.0, 0.0, 0.6], distance: 2.5, azimuth: 90.0, elevation: 0.0}  # optional
+        camera: {lookat: [0.0, 0.0, 0.6], distance: 2.5, azimuth: 90.0, elevation: 0.0}  # optional;
+                                           # track_body: <body> makes its lookat x follow that body
         visual_radii: {pole: 0.045}        # optional, rendering-only thickening
         expert: runs/expert/pend_far/actor.pt   # optional, its SAC expert (see data.experts)
 """
@@ -260,7 +261,7 @@ def registered_expert(env_id: str) -> Path | None:
 # --------------------------------------------------------------------------- YAML form
 _BACKEND_KEYS = ("dm_control", "gymnasium")
 _SPEC_KEYS = ("state_dim", "action_dim", "image_size", "expert_episode_length", "random_episode_length", "family")
-_CAMERA_KEYS = ("name", "lookat", "distance", "azimuth", "elevation")
+_CAMERA_KEYS = ("name", "lookat", "distance", "azimuth", "elevation", "track_body")
 #: every key of an ``envs:`` entry (``id``, one backend key, the spec; then the optional ones)
 ENV_ENTRY_KEYS = ("id", *_BACKEND_KEYS, *_SPEC_KEYS, "name", "camera", "visual_radii", "expert")
 
@@ -305,21 +306,26 @@ def _camera(where: str, value) -> Camera | None:
     for k in ("azimuth", "elevation"):
         if k in value:
             kw[k] = _number(f"{where}.{k}", value[k])
+    if "track_body" in value:
+        if not isinstance(value["track_body"], str) or not value["track_body"]:
+            raise EnvRegistrationError(f"{where}.track_body = {value['track_body']!r}: must be a body name (a string)")
+        kw["track_body"] = value["track_body"]
     return Camera(**kw)
 
 
 def backend_from_description(description: Mapping) -> DMControlTask | GymnasiumTask:
     """The back-end factory described by the backend keys of an ``envs:`` entry:
     ``dm_control: {domain, task}`` or ``gymnasium: {id, kwargs}`` (exactly one), with the
-    optional ``camera`` (``{lookat, distance, azimuth, elevation}`` of a fixed free camera,
-    or ``{name}`` of a model camera; default: the model's default free camera) and
+    optional ``camera`` (``{lookat, distance, azimuth, elevation}`` of a fixed free camera, plus
+    ``track_body`` for one whose lookat x follows a body, or ``{name}`` of a model camera;
+    default: the model's default free camera) and
     ``visual_radii`` (geom name -> rendering radius). Other keys of ``description`` are
     ignored. Raises :class:`EnvRegistrationError` naming the key.
 
     Examples:
         >>> backend_from_description({"dm_control": {"domain": "cartpole", "task": "swingup"},
         ...                           "camera": {"lookat": [0, 0, 1], "distance": 4.6}})
-        DMControlTask(domain='cartpole', task='swingup', camera=Camera(name=None, lookat=(0.0, 0.0, 1.0), distance=4.6, azimuth=90.0, elevation=0.0), visual_radii=None, reward=None)
+        DMControlTask(domain='cartpole', task='swingup', camera=Camera(name=None, lookat=(0.0, 0.0, 1.0), distance=4.6, azimuth=90.0, elevation=0.0, track_body=None), visual_radii=None, reward=None)
         >>> backend_from_description({"gymnasium": {"id": "Hopper-v4"}, "visual_radii": {"torso_geom": 0.1}}).env_id
         'Hopper-v4'
     """

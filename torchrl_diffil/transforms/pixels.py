@@ -93,6 +93,7 @@ class MujocoRender(Transform):
         self.antialias = antialias
         self._renderer = None
         self._camera = None
+        self._track = None  # (body id, lookat x offset) of a camera that follows a body
         self._visual_radii = {}
 
     # -- rendering -------------------------------------------------------------------------
@@ -140,6 +141,9 @@ class MujocoRender(Transform):
         if self.floor_rgb is not None:
             self._floor_ids = floor_geom_ids(model)
         self._camera = camera.make(model)
+        body = tracked_body(camera, model)
+        if body is not None:
+            self._track = (body, float(camera.lookat[0]))
         return renderer
 
     def render(self) -> torch.Tensor:
@@ -147,6 +151,9 @@ class MujocoRender(Transform):
         backend = self._backend()
         if self._renderer is None:
             self._renderer = self._make_renderer(backend)
+        if self._track is not None:
+            body, offset = self._track
+            self._camera.lookat[0] = offset + float(backend.data.xpos[body, 0])
         self._renderer.update_scene(backend.data, camera=self._camera)
         if self._visual_radii:
             self._thicken(self._renderer.scene)
@@ -271,6 +278,19 @@ def floor_geom_ids(model: mujoco.MjModel) -> frozenset:
             "none: use another env or drop the floor shift"
         )
     return ids
+
+
+def tracked_body(camera, model: mujoco.MjModel) -> int | None:
+    """The id of the body a free ``camera`` (an :class:`~torchrl_diffil.envs.backends.Camera`)
+    follows (``None``: a fixed camera); ``ValueError`` naming the model's bodies when
+    ``track_body`` is not one of them."""
+    if camera.name is not None or camera.track_body is None:
+        return None
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, camera.track_body)
+    if body < 0:
+        names = [model.body(i).name for i in range(model.nbody)]
+        raise ValueError(f"camera track_body {camera.track_body!r} is not a body of the model; its bodies: {names}")
+    return body
 
 
 def shifted_camera(camera, shift: dict, model: mujoco.MjModel):
