@@ -104,3 +104,47 @@ def test_the_learner_env_and_its_initial_buffer_see_the_target_shift(tmp_path, d
 
     plain = collect_transitions("pend", None, 50, episode="learner", seed=cfg.seed + 1, progress=False)
     assert torch.equal(stored["pixels"], plain["pixels"][:, [2, 0, 1]])
+
+
+BENCH_SCENARIOS = ROOT / "benchmarks" / "scenarios"
+
+
+def _benchmark_scenarios():
+    """Each committed benchmark scenario with the envs file that registers its envs (or None)."""
+    defines = {}
+    for path in sorted(BENCH_SCENARIOS.glob("*_envs.yaml")):
+        for entry in yaml.safe_load(path.read_text())["envs"]:
+            defines[entry["id"]] = path
+    for path in sorted((BENCH_SCENARIOS / "scenario").glob("*.yaml")):
+        scen = yaml.safe_load(path.read_text())
+        files = {defines[e] for e in (scen.get("source"), scen.get("target")) if e in defines}
+        assert len(files) <= 1, (path, files)
+        yield pytest.param(path.stem, next(iter(files), None), id=path.stem)
+
+
+@pytest.mark.parametrize("scenario, envs_file", list(_benchmark_scenarios()))
+def test_the_benchmark_scenarios_compose_and_validate(scenario, envs_file):
+    """The screens docs/stability.md names stay runnable: hydra composes each committed scenario
+    through ``--config-dir benchmarks/scenarios`` with its envs file, and the recipe's checks pass."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    from torchrl_diffil.envs import ENV_SPECS, registered_env_ids, unregister_env
+    from torchrl_diffil.trainers.config import DIFFILRunConfig
+    from torchrl_diffil.trainers.run import run_config
+
+    ConfigStore.instance().store(name="diffil_schema", node=DIFFILRunConfig)
+    before = set(registered_env_ids())
+    overrides = [f"scenario={scenario}", f"hydra.searchpath=[file://{BENCH_SCENARIOS}]"]
+    if envs_file is not None:
+        overrides.append(f"envs={envs_file}")
+    try:
+        with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+            values = OmegaConf.to_container(compose("diffil", overrides=overrides), resolve=True)
+        cfg = run_config(values)
+        assert cfg.scenario.id == scenario
+        assert {cfg.scenario.source, cfg.scenario.target} <= {*ENV_SPECS, *registered_env_ids()}
+    finally:
+        for env_id in set(registered_env_ids()) - before:
+            unregister_env(env_id)
