@@ -12,7 +12,7 @@ Writes ``benchmarks/results/reward_check_<name>.json``: per group the mean learn
 step, the mean learned and true episode returns; the share of (expert, random) episode pairs
 whose learned reward per step is ordered as their true reward per step (0.5: no better than
 chance; per step because random episodes are shorter); and the rank correlation of the learned
-with the true reward per step over all scored episodes. For a pole target (cs, pend) each group's
+with the true reward per step over all scored episodes. For a pole target (a cartpole or pendulum view) each group's
 steps are also split by the pole's true state after the step, up (cos θ > 0.8) / down
 (cos θ < −0.8) / between, still (|θ̇| < 1 rad/s) or moving, with the share of steps and the mean
 learned reward, ``F_f`` and ``F_s`` in each: what the reward pays for, and which label says so;
@@ -32,8 +32,15 @@ from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
 
 use_recipe_defaults()  # before the env modules import mujoco
 
-#: where a pole target's dm_control observation holds cos θ (1: upright) and θ̇
-POLE_STATE = {"cs": (1, 4), "pend": (0, 2)}
+#: where a pole task's dm_control observation holds cos θ (1: upright) and θ̇, by dm_control domain
+POLE_STATE = {"cartpole": (1, 4), "pendulum": (0, 2)}
+
+
+def pole_state_indices(env_id: str):
+    """:data:`POLE_STATE` of ``env_id``'s dm_control domain (a registered view of it too), else None."""
+    from torchrl_diffil.envs.registry import make_backend
+
+    return POLE_STATE.get(getattr(make_backend(env_id), "domain", None))
 
 
 def _pole_states(episodes, analysed, pole) -> dict:
@@ -95,7 +102,7 @@ def main(argv=None) -> dict:
     }
     out = {"run_dir": str(Path(a.run_dir)), "scenario": s.id, "seed": cfg.seed, "epoch": run.epoch, "groups": {}}
     scored = {}
-    pole = POLE_STATE.get(run.target)
+    pole = pole_state_indices(run.target)
     for name, episodes in groups.items():
         rows = [episode_analysis(run, e) for e in episodes]
         learned = np.array([r["reward"].sum() for r in rows])
@@ -112,7 +119,7 @@ def main(argv=None) -> dict:
         if pole and rows:
             out["groups"][name]["pole_states"] = _pole_states(episodes, rows, pole)
     # the same breakdown on the source expert's own episodes: what the labels learned in its domain
-    source_pole = POLE_STATE.get(run.source)
+    source_pole = pole_state_indices(run.source)
     if source_pole:
         episodes = [e for e in buffer_episodes(run.buffers["source_expert"]) if e.complete][: a.episodes]
         out["source_expert_pole_states"] = _pole_states(episodes, [episode_analysis(run, e) for e in episodes],

@@ -131,7 +131,8 @@ def test_reward_check_splits_steps_by_the_poles_true_state():
     spec = importlib.util.spec_from_file_location("reward_check_bench", ROOT / "benchmarks" / "reward_check.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    cos_i, vel_i = mod.POLE_STATE["cs"]
+    cos_i, vel_i = mod.pole_state_indices("cs")
+    assert mod.pole_state_indices("pend") == mod.POLE_STATE["pendulum"] and mod.pole_state_indices("re2") is None
     obs = np.zeros((4, 5), dtype=np.float32)
     obs[:, cos_i] = [1.0, 1.0, 0.0, -1.0]  # up, up, between, down
     obs[:, vel_i] = [0.1, 3.0, 3.0, -0.2]  # still, moving, moving, still

@@ -94,7 +94,8 @@ class DMCBackend(Backend):
     """A dm_control suite task stepped directly (no time limit: TorchRL's StepCounter truncates).
 
     :attr:`physics` is the task's dm_control ``Physics`` (e.g. for ``physics.render`` or
-    ``physics.speed()``); ``model`` / ``data`` are its raw ``mujoco`` structs.
+    ``physics.speed()``); ``model`` / ``data`` are its raw ``mujoco`` structs; :attr:`domain` and
+    :attr:`task_name` the suite names it was built from.
 
     Args:
         domain, task: dm_control suite names.
@@ -109,6 +110,7 @@ class DMCBackend(Backend):
         from dm_control.rl.control import PhysicsError
 
         self._physics_error = PhysicsError
+        self.domain, self.task_name = domain, task
         env = suite.load(domain, task, task_kwargs={"random": 0})
         self._physics = env.physics
         self._task = env.task
