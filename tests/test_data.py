@@ -366,3 +366,21 @@ def test_a_shifted_dataset_is_its_own_and_a_manifest_with_other_shifts_is_reject
         load_dataset(shifted, {"shifts": [{"colour": "gbr"}]})
     with pytest.raises(DatasetError, match="mismatch on 'shifts'"):
         load_dataset(shifted, {"shifts": None})  # never taken for the plain dataset
+
+
+def test_a_changed_rendering_gets_its_own_dataset_and_keeps_the_old_one(tmp_path, monkeypatch):
+    """``RENDER_REVISIONS``: a paper env whose rendering changed builds its datasets under a new
+    name and manifest key; the older dataset is left as it was (never overwritten)."""
+    from torchrl_diffil.envs import registry
+
+    old = load_or_build_dataset("pend", "random", size=30, seed=0, data_dir=tmp_path, progress=False)
+    monkeypatch.setitem(registry.RENDER_REVISIONS, "pend", 3)
+    assert registry.render_revision("pend") == 3 and registry.render_revision("cs") == 2
+    new = load_or_build_dataset("pend", "random", size=30, seed=0, data_dir=tmp_path, progress=False)
+    dirs = sorted(d.name for d in tmp_path.iterdir() if d.is_dir())
+    assert dirs == ["pend_random_30_s0_32px", "pend_random_30_s0_32px_r3"]
+    assert json.loads((tmp_path / dirs[1] / "manifest.json").read_text())["render_revision"] == 3
+    assert "render_revision" not in json.loads((tmp_path / dirs[0] / "manifest.json").read_text())
+    assert torch.equal(new.data["observation"], old.data["observation"])  # same states, re-rendered
+    with pytest.raises(DatasetError, match="mismatch on 'render_revision'"):
+        load_dataset(tmp_path / dirs[0], {"render_revision": 3})

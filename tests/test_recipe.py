@@ -84,6 +84,7 @@ def test_kill_and_resume(tmp_path, data_dir):
     m = json.loads((out / "metrics.json").read_text())
     assert m["epochs_done"] == 3
     assert [r["epoch"] for r in m["history"]] == [1, 2, 3]
+    assert m["render_revisions"] == {"pend": 1, "cs": 2}  # what a later resume checks
     # the resumed run continued from the stored B^TL: its oldest frames are still there
     ck2 = torch.load(ckpt, weights_only=True)
     assert torch.equal(ck2["target_learner"]["data"]["pixels"][: tl_at_kill.shape[0]], tl_at_kill)

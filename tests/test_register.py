@@ -279,13 +279,13 @@ def test_a_camera_that_tracks_a_body_keeps_it_centred():
     from torchrl_diffil.envs import find_transform
     from torchrl_diffil.transforms import MujocoRender
 
-    cs_track = {"id": "cs_track", "dm_control": {"domain": "cartpole", "task": "swingup"}, "state_dim": 5,
+    cs_fixed = {"id": "cs_fixed", "dm_control": {"domain": "cartpole", "task": "swingup"}, "state_dim": 5,
                 "action_dim": 1, "image_size": 64, "expert_episode_length": 1000, "random_episode_length": 200,
-                "family": "pendulum", "camera": {"lookat": [0.0, 0.0, 1.0], "distance": 4.6, "track_body": "cart"}}
+                "family": "pendulum", "camera": {"lookat": [0.0, 0.0, 1.0], "distance": 4.6}}
     with pytest.raises(EnvRegistrationError, match=r"camera track_body 'wagon' is not a body of the model; its "
                                                    r"bodies: \['world', 'cart', 'pole_1'\]"):
-        register_envs([{**cs_track, "camera": {"track_body": "wagon"}}])
-    register_envs([cs_track])
+        register_envs([{**cs_fixed, "id": "cs_wagon", "camera": {"track_body": "wagon"}}])
+    register_envs([cs_fixed])
 
     def cart_column(env_id):  # the mean column of the orange cart-and-pole pixels, per cart position
         env = make_env(env_id, seed=0, image_size=64)
@@ -300,6 +300,7 @@ def test_a_camera_that_tracks_a_body_keeps_it_centred():
             cols.append(float(orange.nonzero()[:, 1].float().mean()))
         return cols
 
-    fixed, tracked = cart_column("cs"), cart_column("cs_track")
+    # the paper's cs follows the cart (rendering revision 2); a camera without track_body is fixed
+    fixed, tracked = cart_column("cs_fixed"), cart_column("cs")
     assert fixed[2] - fixed[0] > 30  # the fixed camera sees the cart move across the frame
     assert max(tracked) - min(tracked) < 2 and abs(tracked[1] - 31.5) < 3

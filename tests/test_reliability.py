@@ -88,6 +88,27 @@ def test_resume_from_a_corrupt_checkpoint_names_it(tmp_path, data_dir):
         trainer.run()
 
 
+def test_a_run_made_under_an_older_rendering_refuses_to_resume(tmp_path):
+    """A run whose B^TL holds frames of an env's earlier rendering (``RENDER_REVISIONS``) is not
+    resumed into a mix of two views: a clear error, nothing built or overwritten."""
+    import json
+
+    from torchrl_diffil.trainers.config import ConfigError
+    from torchrl_diffil.trainers.run import check_render_revisions, run_diffil
+
+    cfg = tiny_config(tmp_path / "run", tmp_path / "data", resume=True)  # pend-to-cs
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoint.pt").write_bytes(b"old run")
+    (run / "metrics.json").write_text(json.dumps({"epochs_done": 3}))  # from before revisions were recorded
+    with pytest.raises(ConfigError, match=r"env 'cs' rendered as revision 1 \(now 2.*cannot resume"):
+        run_diffil(cfg)
+    assert not (tmp_path / "data").exists() and not (run / "config.yaml").exists()
+    assert (run / "checkpoint.pt").read_bytes() == b"old run"
+    (run / "metrics.json").write_text(json.dumps({"render_revisions": {"pend": 1, "cs": 2}}))
+    check_render_revisions(cfg, run)  # made under the current rendering: resumable
+
+
 def test_full_disk_at_checkpoint_write_names_the_path(tmp_path, monkeypatch):
     import errno
 

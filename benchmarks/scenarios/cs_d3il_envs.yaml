@@ -3,7 +3,8 @@
 # follow) renders it: the camera follows the cart (track_camera=True there) and shows a 2.5 m span
 # (dm_control's "fixed" camera 4 m away, a 64 px render cropped to its central 48 px), so the
 # pole fills the same share of the frame (40 %) as the pendulum's does in its view.
-# Same physics, task, size and expert as cs; only the camera differs (cs: fixed, 3.8 m span).
+# Same physics, task, size and expert as cs; the paper env cs renders so too since its rendering
+# revision 2 (envs/registry.py: pixel-identical frames), it was a fixed 3.8 m view before.
 # Run from the repository root (the expert path is relative to it):
 #   .venv/bin/python benchmarks/learning.py run --scenario pend-to-cs_d3il_view --tag stable -- \
 #       --config-dir benchmarks/scenarios envs=benchmarks/scenarios/cs_d3il_envs.yaml budget=paper

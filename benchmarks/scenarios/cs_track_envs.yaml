@@ -1,7 +1,7 @@
 # A screen of the stability study (docs/stability.md): the cartpole seen by a camera that follows
 # the cart, so the pole's pivot stays centred as the pendulum's does (the paper's "DMC Pendulums fix
 # one end of the pole to a central pivot"). Same physics, task, size and expert as cs; only the
-# camera differs (cs: _side(0.0, 1.0, 3.8 m span, 0.0), a fixed camera).
+# camera differs (cs until its rendering revision 2: a fixed camera, 3.8 m span; since: D3IL's view).
 # Run from the repository root (the expert path is relative to it):
 #   .venv/bin/python benchmarks/learning.py run --scenario pend-to-cs_track_view --tag stable -- \
 #       --config-dir benchmarks/scenarios envs=benchmarks/scenarios/cs_track_envs.yaml budget=paper

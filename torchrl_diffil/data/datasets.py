@@ -34,7 +34,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from .. import __version__
-from ..envs import ENV_SPECS, check_env_id, make_env, registered_description
+from ..envs import ENV_SPECS, check_env_id, make_env, registered_description, render_revision
 from ..transforms.shifts import canonical_shifts
 from .buffer import TRANSITION_KEYS, FrameBuffer, transitions_from_rollout
 
@@ -175,7 +175,11 @@ def load_or_build_dataset(env_id: str, policy_name: str, *, size: int = 50_000, 
     # a registered env: what it renders and simulates (another camera under the same id is
     # another dataset); null for the paper's envs, whose manifests stay as they were
     expect["env_description"] = registered_description(env_id)
-    name = f"{env_id}_{policy_name}_{size}_s{seed}_{image_size}px"
+    # a paper env whose rendering changed: its older datasets fail this key and keep their name
+    revision = render_revision(env_id)
+    if revision > 1:
+        expect["render_revision"] = revision
+    name = f"{env_id}_{policy_name}_{size}_s{seed}_{image_size}px" + (f"_r{revision}" if revision > 1 else "")
     if shifts:
         name += "_shift" + hashlib.sha256(json.dumps(shifts, sort_keys=True).encode()).hexdigest()[:10]
     if expect["env_description"] is not None:

@@ -2,8 +2,8 @@
 environments by registration (:func:`register_env`, :func:`register_envs`)."""
 from .registry import (  # noqa: F401
     ENV_ENTRY_KEYS, ENV_ID_PATTERN, EnvRegistrationError, backend_from_description, find_transform, load_envs_file,
-    make_backend, make_env, register_env, register_envs, registered_description, registered_env_ids, registered_expert,
-    unregister_env,
+    RENDER_REVISIONS, make_backend, make_env, register_env, register_envs, registered_description, registered_env_ids,
+    registered_expert, render_revision, unregister_env,
 )
 from .backends import (  # noqa: F401
     REACHER_TARGETS, Camera, DMControlTask, GymnasiumTask, PhysicsInstability, default_camera, reacher_mjcf,

@@ -8,7 +8,10 @@ resolution for a whole episode, checked in ``docs/gallery.png``):
 * ``re2`` / ``re3``: our own top-down camera over the 0.5 m arena, the target a red ball.
 * ``pend``: side view of the 1 m circle the pole sweeps; the pole is thickened for rendering
   only (visual radius 0.045 m instead of 0.02: a 0.02 m pole is under one pixel at 32 px).
-* ``cs``: side view, 3.8 m wide; pole thickened for rendering (0.08 m).
+* ``cs``: side view that follows the cart, 2.5 m wide, as D3IL's environment code renders it
+  (the pole fills 40 % of the width, the pendulum's share; docs/design.md, "D3IL's renderings");
+  pole thickened for rendering (0.08 m). Revision 2: until then a fixed 3.8 m view, on which
+  pend-to-cs's learned reward paid swinging above balancing (docs/stability.md, "D3IL's view").
 * ``acrobot``: side view of the 4 m circle both links sweep; links thickened (0.09 m).
 * ``cheetah`` / ``walker`` / ``hopper``: a *fixed* distant side camera (it never tracks the
   agent, so forward progress is visible as motion across the frame), covering the distance
@@ -55,7 +58,7 @@ from .specs import ENV_SPECS, FAMILIES, PAPER_ENV_IDS, EnvSpec, check_env_id
 
 __all__ = ["make_env", "make_backend", "find_transform", "register_env", "register_envs", "unregister_env",
            "registered_env_ids", "registered_expert", "backend_from_description", "load_envs_file",
-           "EnvRegistrationError", "ENV_ID_PATTERN", "ENV_ENTRY_KEYS"]
+           "EnvRegistrationError", "ENV_ID_PATTERN", "ENV_ENTRY_KEYS", "RENDER_REVISIONS", "render_revision"]
 
 
 def _forward_speed(physics):
@@ -92,7 +95,8 @@ _BUILDERS = {
     "re3": lambda: ReacherBackend(3),
     "pend": lambda: DMCBackend("pendulum", "swingup", _side(0.0, 0.6, 1.35, 0.0),
                                visual_radii={"pole": 0.045}),
-    "cs": lambda: DMCBackend("cartpole", "swingup", _side(0.0, 1.0, 3.8, 0.0),
+    # D3IL's view: dm_control's camera 4 m away, cropped to the central 48 of 64 px = 3 m away uncropped
+    "cs": lambda: DMCBackend("cartpole", "swingup", Camera(lookat=(0.0, 0.0, 1.0), distance=3.0, track_body="cart"),
                              visual_radii={"pole_1": 0.08}),
     "acrobot": lambda: DMCBackend("acrobot", "swingup", _side(0.0, 2.0, 4.6, 0.0),
                                   visual_radii={"upper_arm": 0.09, "lower_arm": 0.09}),
@@ -103,6 +107,19 @@ _BUILDERS = {
     "hopper": lambda: DMCBackend("hopper", "hop", _side(2.5, 0.7, 6.5), reward=_forward_speed,
                                  visual_radii=_thick_body(0.08)),
 }
+
+
+#: rendering revision of a paper env, raised when what it renders changes: its datasets get a new
+#: name and manifest key (so older ones are rebuilt, never overwritten) and a run made under an
+#: older revision refuses to resume (its B^TL holds the old frames)
+RENDER_REVISIONS = {"cs": 2}
+
+
+def render_revision(env_id: str) -> int:
+    """:data:`RENDER_REVISIONS` of a paper env (1 if never changed); 1 for a registered env, whose
+    description already names what it renders."""
+    env_id = check_env_id(env_id)
+    return 1 if env_id in _REGISTERED else RENDER_REVISIONS.get(env_id, 1)
 
 
 def make_backend(env_id: str):

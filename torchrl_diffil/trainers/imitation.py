@@ -43,7 +43,7 @@ from tqdm import tqdm
 from ..data import FrameBuffer, load_or_build_dataset, transitions_from_rollout
 from ..data.buffer import frame_replay_buffer
 from ..data.datasets import collect_transitions
-from ..envs import ENV_SPECS, make_env
+from ..envs import ENV_SPECS, make_env, render_revision
 from ..modules.fused import cpu_bf16_supported
 from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
 from ..objectives import BUFFER_NAMES
@@ -69,6 +69,12 @@ def peak_rss_mib() -> float | None:
 
 class NonFiniteError(FloatingPointError):
     """A loss or reward became NaN/Inf; the message names it and the epoch."""
+
+
+def render_revisions(cfg: DIFFILRunConfig) -> dict[str, int]:
+    """The rendering revision of the run's source and target envs (``envs.RENDER_REVISIONS``), as
+    ``metrics.json`` records it: a run resumes only under the revisions it was made with."""
+    return {env_id: render_revision(env_id) for env_id in (cfg.scenario.source, cfg.scenario.target)}
 
 
 def run_image_size(cfg: DIFFILRunConfig) -> int:
@@ -460,6 +466,7 @@ class ImitationTrainer:
             "wall_time_s": self.wall, "final_return_last10_mean": sum(last10) / len(last10) if last10 else None,
             "final_eval": self.final_eval, "health": health_summary(self.history),
             "eval_returns": self.eval_returns, "history": self.history, "config": asdict(self.cfg),
+            "render_revisions": render_revisions(self.cfg),
         }
         (self.run_dir / "metrics.json").write_text(json.dumps(summary, indent=2))
         return summary

@@ -78,12 +78,31 @@ def make_logger(kind: str, run_dir: Path, name: str):
     return WandbLogger(exp_name=name, save_dir=str(run_dir), project="torchrl_diffil")
 
 
+def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path) -> None:
+    """A run resumes only under the rendering its ``B^TL`` frames were made with: a paper env
+    whose rendering changed since (``envs.RENDER_REVISIONS``) is a :class:`ConfigError`."""
+    import json
+
+    from .imitation import render_revisions
+
+    metrics = run_dir / "metrics.json"
+    stored = json.loads(metrics.read_text()).get("render_revisions", {}) if metrics.exists() else {}
+    for env_id, now in render_revisions(cfg).items():
+        then = stored.get(env_id, 1)  # runs from before the revisions were recorded: revision 1
+        if then != now:
+            raise ConfigError(
+                f"{run_dir} was made when env {env_id!r} rendered as revision {then} (now {now}: see "
+                f"docs/design.md, \"D3IL's renderings\"); its stored frames would mix two views, so it cannot "
+                f"resume: start it in another out_dir (nothing was overwritten)")
+
+
 def run_diffil(cfg: DIFFILRunConfig) -> dict:
     """Run ``cfg.method`` (DIFF-IL, an ablation, a comparison method, the oracle SAC) as
     configured; returns the metrics summary (also in ``metrics.json``).
 
     Raises :class:`ConfigError` (nothing written, no dataset built) for an invalid config, an
-    ``out_dir`` that already holds a run (without ``resume=true``) or cannot be written, and
+    ``out_dir`` that already holds a run (without ``resume=true``) or cannot be written, a run
+    made under another rendering of its envs (:func:`check_render_revisions`), and
     ``device=cuda`` without CUDA.
     """
     validate(cfg)
@@ -93,6 +112,8 @@ def run_diffil(cfg: DIFFILRunConfig) -> dict:
             f"{run_dir} already holds a run (checkpoint.pt); pass resume=true to continue it, "
             f"or choose another out_dir: nothing was overwritten"
         )
+    if cfg.resume and (run_dir / "checkpoint.pt").exists():
+        check_render_revisions(cfg, run_dir)
     if cfg.device.startswith("cuda"):
         import torch
 
