@@ -105,6 +105,8 @@ def test_a_run_made_under_an_older_rendering_refuses_to_resume(tmp_path):
         run_diffil(cfg)
     assert not (tmp_path / "data").exists() and not (run / "config.yaml").exists()
     assert (run / "checkpoint.pt").read_bytes() == b"old run"
+    with pytest.raises(ConfigError, match="so it cannot be analysed"):
+        check_render_revisions(cfg, run, purpose="be analysed")  # what analysis.load_run checks
     (run / "metrics.json").write_text(json.dumps({"render_revisions": {"pend": 1, "cs": 2}}))
     check_render_revisions(cfg, run)  # made under the current rendering: resumable
 

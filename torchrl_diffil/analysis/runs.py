@@ -24,7 +24,7 @@ from ..data import FrameBuffer
 from ..modules import DIFFILModels
 from ..trainers.config import ConfigError, DIFFILRunConfig, config_from_dict, validate
 from ..objectives import METHODS
-from ..trainers.run import register_config_envs
+from ..trainers.run import check_render_revisions, register_config_envs
 from ..trainers.imitation import load_static_datasets, run_image_size
 from ..trainers.learners import build_models_and_losses
 from ..transforms import DIFFILReward
@@ -141,6 +141,7 @@ def load_run(run_dir: str | Path, *, checkpoint: str | Path | None = None, data_
     ckpt = Path(checkpoint) if checkpoint is not None else run_dir / "checkpoint.pt"
     if not ckpt.exists():
         raise FileNotFoundError(f"{ckpt}: no checkpoint (the run has not finished an epoch)")
+    check_render_revisions(cfg, run_dir, purpose="be analysed")  # its B^TL beside re-rendered datasets
     # mmap: B^TL's frames stay on disk until a figure reads them
     ck = torch.load(ckpt, map_location="cpu", weights_only=True, mmap=True)
     models, _, reward = build_models_and_losses(cfg, run_image_size(cfg))

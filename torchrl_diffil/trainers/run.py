@@ -78,9 +78,10 @@ def make_logger(kind: str, run_dir: Path, name: str):
     return WandbLogger(exp_name=name, save_dir=str(run_dir), project="torchrl_diffil")
 
 
-def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path) -> None:
-    """A run resumes only under the rendering its ``B^TL`` frames were made with: a paper env
-    whose rendering changed since (``envs.RENDER_REVISIONS``) is a :class:`ConfigError`."""
+def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path, purpose: str = "resume") -> None:
+    """A run resumes (or is analysed: ``purpose``) only under the rendering its ``B^TL`` frames
+    were made with: a paper env whose rendering changed since (``envs.RENDER_REVISIONS``) is a
+    :class:`ConfigError`."""
     import json
 
     from .imitation import render_revisions
@@ -93,7 +94,7 @@ def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path) -> None:
             raise ConfigError(
                 f"{run_dir} was made when env {env_id!r} rendered as revision {then} (now {now}: see "
                 f"docs/design.md, \"D3IL's renderings\"); its stored frames would mix two views, so it cannot "
-                f"resume: start it in another out_dir (nothing was overwritten)")
+                f"{purpose}: start a new run in another out_dir (nothing was changed)")
 
 
 def run_diffil(cfg: DIFFILRunConfig) -> dict:
