@@ -123,7 +123,8 @@ def cmd_summarize(a, extra):
         "per_epoch": [{k: r[k] for k in PER_EPOCH_KEYS if k in r} for r in m["history"]],
         "eval_returns": m["eval_returns"], "references": refs,
         "paper": {k: paper[k] for k in ("diffil", "d3il", a.method) if k in paper},
-        "config": m["config"], "machine": {"platform": platform.platform(), "processor": platform.machine()},
+        "config": m["config"], "render_revisions": m.get("render_revisions", {}),
+        "machine": {"platform": platform.platform(), "processor": platform.machine()},
     }
     result = RESULTS / f"learning_{_name(a)}.json"
     # why a run stopped before its planned epochs: given once, kept by later summaries of the same

@@ -438,3 +438,22 @@ def test_analysis_of_a_comparison_method_run_says_what_covers_it(tmp_path):
     (tmp_path / "config.yaml").write_text(yaml.safe_dump({"method": "tpil"}))
     with pytest.raises(ConfigError, match=r"is a TPIL run: .* \(recipes/report.py\) covers every method"):
         load_run(tmp_path)
+
+
+def test_report_keeps_runs_of_an_earlier_rendering_apart(tmp_path):
+    """A cs-to-pend run made before cs's rendering revision 2 (no ``render_revisions`` recorded) is
+    its own cell, labelled, never averaged with a run on today's rendering."""
+    from torchrl_diffil.analysis.report import earlier_renderings, run_budget
+
+    old = _write_metrics(tmp_path / "old" / "seed0", "cs-to-pend", "diffil", 0, [100.0, 200.0] * 6)
+    new = _write_metrics(tmp_path / "new" / "seed0", "cs-to-pend", "diffil", 0, [700.0, 800.0] * 6)
+    for path, m, revisions in ((tmp_path / "old" / "seed0", old, None), (tmp_path / "new" / "seed0", new, {"cs": 2, "pend": 1})):
+        m["config"]["scenario"] = {"id": "cs-to-pend", "source": "cs", "target": "pend"}
+        if revisions:
+            m["render_revisions"] = revisions
+        (path / "metrics.json").write_text(json.dumps(m))
+    assert earlier_renderings(old) == {"cs": 1} and earlier_renderings(new) == {}
+    assert run_budget(old) == "quick, 6 epochs; cs rendering 1" and run_budget(new) == "quick, 6 epochs"
+    summary = _recipe("report").main([str(tmp_path / "old"), str(tmp_path / "new"), "--out", str(tmp_path / "rep")])
+    cells = {c["budget"]: c["mean"] for c in summary["cells"]}
+    assert cells == {"quick, 6 epochs; cs rendering 1": 150.0, "quick, 6 epochs": 750.0}

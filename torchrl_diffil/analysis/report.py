@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..envs import ALL_SCENARIOS, ENV_SPECS
+from ..envs import ALL_SCENARIOS, ENV_SPECS, RENDER_REVISIONS
 from ..envs.scenarios import scenario_envs
 from ..objectives import METHOD_NAMES, METHODS
 from .common import json_safe, method_label, scenario_title
@@ -67,12 +67,23 @@ def _as_metrics(m: dict) -> dict:
     return m
 
 
+def earlier_renderings(metrics: dict) -> dict[str, int]:
+    """The run's paper envs that render differently today (``envs.RENDER_REVISIONS``), with the
+    revision the run saw (``metrics["render_revisions"]``; runs from before it was recorded: 1)."""
+    scenario = (metrics.get("config") or {}).get("scenario") or {}
+    seen = metrics.get("render_revisions") or {}
+    envs = dict.fromkeys(e for e in (scenario.get("source"), scenario.get("target")) if e)
+    return {e: seen.get(e, 1) for e in envs if seen.get(e, 1) != RENDER_REVISIONS.get(e, 1)}
+
+
 def run_budget(metrics: dict) -> str:
     """The budget a run was planned with, as grouped and shown: ``"<name>, <epochs> epochs"``
-    (the budget name of its config and the epochs it planned)."""
+    (the budget name of its config and the epochs it planned), plus the earlier rendering of an
+    env it ran on (``"; cs rendering 1"``), so such runs are never averaged with today's."""
     name = ((metrics.get("config") or {}).get("budget") or {}).get("name", "?")
     epochs = metrics.get("epochs_planned", "?")
-    return f"{name}, {epochs} epoch{'' if epochs == 1 else 's'}"
+    earlier = "".join(f"; {e} rendering {r}" for e, r in earlier_renderings(metrics).items())
+    return f"{name}, {epochs} epoch{'' if epochs == 1 else 's'}{earlier}"
 
 
 def _run_key(m: dict) -> tuple:
