@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..envs import ALL_SCENARIOS, ENV_SPECS, RENDER_REVISIONS
+from ..envs import ALL_SCENARIOS, ENV_SPECS, changed_renderings
 from ..envs.scenarios import scenario_envs
 from ..objectives import METHOD_NAMES, METHODS
 from .common import json_safe, method_label, scenario_title
@@ -71,9 +71,8 @@ def earlier_renderings(metrics: dict) -> dict[str, int]:
     """The run's paper envs that render differently today (``envs.RENDER_REVISIONS``), with the
     revision the run saw (``metrics["render_revisions"]``; runs from before it was recorded: 1)."""
     scenario = (metrics.get("config") or {}).get("scenario") or {}
-    seen = metrics.get("render_revisions") or {}
-    envs = dict.fromkeys(e for e in (scenario.get("source"), scenario.get("target")) if e)
-    return {e: seen.get(e, 1) for e in envs if seen.get(e, 1) != RENDER_REVISIONS.get(e, 1)}
+    envs = [e for e in (scenario.get("source"), scenario.get("target")) if e]
+    return changed_renderings(metrics.get("render_revisions") or {}, envs)
 
 
 def run_budget(metrics: dict) -> str:

@@ -58,7 +58,7 @@ from .specs import ENV_SPECS, FAMILIES, PAPER_ENV_IDS, EnvSpec, check_env_id
 
 __all__ = ["make_env", "make_backend", "find_transform", "register_env", "register_envs", "unregister_env",
            "registered_env_ids", "registered_expert", "backend_from_description", "load_envs_file",
-           "EnvRegistrationError", "ENV_ID_PATTERN", "ENV_ENTRY_KEYS", "RENDER_REVISIONS", "render_revision"]
+           "EnvRegistrationError", "ENV_ID_PATTERN", "ENV_ENTRY_KEYS", "RENDER_REVISIONS", "render_revision", "changed_renderings"]
 
 
 def _forward_speed(physics):
@@ -118,8 +118,13 @@ RENDER_REVISIONS = {"cs": 2}
 def render_revision(env_id: str) -> int:
     """:data:`RENDER_REVISIONS` of a paper env (1 if never changed); 1 for a registered env, whose
     description already names what it renders."""
-    env_id = check_env_id(env_id)
-    return 1 if env_id in _REGISTERED else RENDER_REVISIONS.get(env_id, 1)
+    return RENDER_REVISIONS.get(check_env_id(env_id), 1)
+
+
+def changed_renderings(seen: Mapping[str, int], env_ids) -> dict[str, int]:
+    """Of ``env_ids``, those that render differently today than ``seen`` records (a run's
+    ``render_revisions``; an env it lacks: revision 1), each with the revision it saw."""
+    return {e: seen.get(e, 1) for e in dict.fromkeys(env_ids) if seen.get(e, 1) != RENDER_REVISIONS.get(e, 1)}
 
 
 def make_backend(env_id: str):

@@ -84,17 +84,16 @@ def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path, purpose: str = "
     :class:`ConfigError`."""
     import json
 
-    from .imitation import render_revisions
+    from ..envs import changed_renderings, render_revision
 
     metrics = run_dir / "metrics.json"
+    # runs from before the revisions were recorded saw revision 1 of every env
     stored = json.loads(metrics.read_text()).get("render_revisions", {}) if metrics.exists() else {}
-    for env_id, now in render_revisions(cfg).items():
-        then = stored.get(env_id, 1)  # runs from before the revisions were recorded: revision 1
-        if then != now:
-            raise ConfigError(
-                f"{run_dir} was made when env {env_id!r} rendered as revision {then} (now {now}: see "
-                f"docs/design.md, \"D3IL's renderings\"); its stored frames would mix two views, so it cannot "
-                f"{purpose}: start a new run in another out_dir (nothing was changed)")
+    for env_id, then in changed_renderings(stored, (cfg.scenario.source, cfg.scenario.target)).items():
+        raise ConfigError(
+            f"{run_dir} was made when env {env_id!r} rendered as revision {then} (now {render_revision(env_id)}: "
+            f"see docs/design.md, \"D3IL's renderings\"); its stored frames would mix two views, so it cannot "
+            f"{purpose}: start a new run in another out_dir (nothing was changed)")
 
 
 def run_diffil(cfg: DIFFILRunConfig) -> dict:
