@@ -12,11 +12,12 @@ Writes ``benchmarks/results/reward_check_<name>.json``: per group the mean learn
 step, the mean learned and true episode returns; the share of (expert, random) episode pairs
 whose learned reward per step is ordered as their true reward per step (0.5: no better than
 chance; per step because random episodes are shorter); and the rank correlation of the learned
-with the true reward per step over all scored episodes. For a pole target (a cartpole or pendulum view) each group's
-steps are also split by the pole's true state after the step, up (cos θ > 0.8) / down
-(cos θ < −0.8) / between, still (|θ̇| < 1 rad/s) or moving, with the share of steps and the mean
-learned reward, ``F_f`` and ``F_s`` in each: what the reward pays for, and which label says so;
-for a pole source the same for the source expert's own episodes (``source_expert_pole_states``).
+with the true reward per step over all scored episodes. For a pole target (any cartpole or
+pendulum view) each group's steps are also split by the pole's true state after the step, up
+(cos θ > 0.8) / down (cos θ < −0.8) / between, still (|θ̇| < 1 rad/s) or moving, with the share
+of steps and the mean learned reward, ``F_f`` and ``F_s`` in each: what the reward pays for, and
+which label says so; for a pole source the same for the source expert's own episodes
+(``source_expert_pole_states``).
 """
 from __future__ import annotations
 

@@ -58,7 +58,8 @@ from .specs import ENV_SPECS, FAMILIES, PAPER_ENV_IDS, EnvSpec, check_env_id
 
 __all__ = ["make_env", "make_backend", "find_transform", "register_env", "register_envs", "unregister_env",
            "registered_env_ids", "registered_expert", "backend_from_description", "load_envs_file",
-           "EnvRegistrationError", "ENV_ID_PATTERN", "ENV_ENTRY_KEYS", "RENDER_REVISIONS", "render_revision", "changed_renderings"]
+           "EnvRegistrationError", "ENV_ID_PATTERN", "ENV_ENTRY_KEYS", "RENDER_REVISIONS", "render_revision",
+           "changed_renderings"]
 
 
 def _forward_speed(physics):
