@@ -87,6 +87,21 @@ def test_reward_exploitation_on_known_rewards():
     assert flat["reward/true_progress"] is None and health_flags({**_healthy_row(), **flat}, []) == []
 
 
+def test_learner_collapse_is_a_warning_that_names_the_fall():
+    """pend-to-cs seed 0 (epochs 38-41): the policy fell from 83 % of the expert's true reward to
+    ~0 while the learned reward stayed correlated (r 0.87): a warning, the core stays healthy."""
+    history = [{"reward/true_progress": p} for p in (0.3, 0.83, 0.6)]
+    flags = health_flags({**_healthy_row(), "reward/true_progress": -0.004, "reward/corr_true": 0.87}, history)
+    assert len(flags) == 1 and flags[0].startswith("learner collapsed") and not is_failure(flags[0])
+    assert "83% -> 0%" in flags[0] and "r=0.87" in flags[0]
+    # never reached halfway: slow, not collapsed; still above the collapse level: no flag
+    assert health_flags({**_healthy_row(), "reward/true_progress": 0.0}, [{"reward/true_progress": 0.45}]) == []
+    assert health_flags({**_healthy_row(), "reward/true_progress": 0.2}, history) == []
+    # a peak older than the window no longer counts
+    old = [{"reward/true_progress": 0.9}] + [{"reward/true_progress": 0.05}] * 10
+    assert health_flags({**_healthy_row(), "reward/true_progress": 0.0}, old) == []
+
+
 def test_an_undefined_correlation_is_no_flag():
     """A constant true reward (ip's alive bonus) has no correlation to report; a constant learned
     reward is its own failure."""

@@ -57,6 +57,9 @@ CORRELATION_MIN = 0.05
 #: a learner rewarded above the target expert while below this share of the way from random to
 #: the expert in true reward is exploiting the learned reward
 EXPLOIT_PROGRESS = 0.5
+#: a learner whose true progress falls below COLLAPSE_PROGRESS after reaching EXPLOIT_PROGRESS
+#: within the last CRITIC_WINDOW epochs has collapsed (a warning: the reward may still be sound)
+COLLAPSE_PROGRESS = 0.1
 
 #: flag prefixes that mean the run is unhealthy. The rest are warnings: a gradient penalty held
 #: above GP_LIMIT (a critic steeper than 1-Lipschitz, as Eq. A.1's placement with a large
@@ -235,7 +238,9 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     the losses' BatchNorm mode ("label modes disagree"), a learner rewarded above the target
     expert while far below it in true reward (:func:`reward_exploitation`: "reward
     exploited"). Warnings: a gradient penalty far above its target ("critic unconstrained"), a
-    reward uncorrelated with the true reward.
+    reward uncorrelated with the true reward, a learner whose true progress fell from at least
+    halfway to the target expert to near random within the last epochs ("learner collapsed": the
+    policy side, e.g. a SAC collapse, when the reward stays correlated with the true reward).
     """
     flags = []
     # every critic estimate a method logs (DIFF-IL: frame and seq; D3IL: one per critic) and the GP
@@ -268,6 +273,13 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
             and progress < EXPLOIT_PROGRESS:
         flags.append(f"reward exploited (learner {learner:.3g}/step vs target expert {expert:.3g}, "
                      f"at {progress:.0%} of the expert's true reward)")
+    best = [h.get("reward/true_progress") for h in history[-CRITIC_WINDOW:]]
+    best = max((b for b in best if b is not None), default=None)
+    if progress is not None and best is not None and best >= EXPLOIT_PROGRESS and progress < COLLAPSE_PROGRESS:
+        corr = row.get("reward/corr_true")
+        reward_note = f"; learned reward r={corr:.2f} with the true reward" if corr is not None else ""
+        flags.append(f"learner collapsed (true progress {best:.0%} -> {round(progress, 2) or 0.0:.0%} "
+                     f"within {CRITIC_WINDOW} epochs{reward_note})")
     # undefined (None) when a reward is constant: a constant learned reward is flagged above, and a
     # constant true reward (ip's alive bonus) leaves nothing to correlate with
     corr = row.get("reward/corr_true")
