@@ -19,6 +19,8 @@
     .venv/bin/python benchmarks/learning.py curves --scenario cs-to-pend -- cs-to-pend_stable cs-to-pend_stable_s1
     # a user scenario from a config directory outside the package (hydra's flags go through)
     .venv/bin/python benchmarks/learning.py run --scenario pend-to-pend_brg --tag stable -- --config-dir benchmarks/scenarios budget=paper
+    # a view variant's run that renders exactly as a paper scenario, reported as that scenario's
+    .venv/bin/python benchmarks/learning.py summarize --scenario pend-to-cs_d3il_view --tag stable --same-as pend-to-cs
     # a run stopped before its planned epochs says why (kept by later summaries)
     .venv/bin/python benchmarks/learning.py summarize --scenario pend-to-pend --tag stable --stopped "same-domain target met; slot freed"
 
@@ -104,16 +106,22 @@ def cmd_summarize(a, extra):
 
     out = run_dir(a.scenario, a.method, a.seed, a.tag)
     m = json.loads((out / "metrics.json").read_text())
-    target = scenario_envs(a.scenario)[1]
+    same_as = getattr(a, "same_as", None)
+    same_as = _check_same_as(m, same_as) if same_as else None
+    scenario = same_as["scenario"] if same_as else a.scenario
+    target = scenario_envs(scenario)[1]
     refs = {}
     try:
         info = expert_info(target)
         refs = {"target expert": info["expert_return_mean"], "target random policy": info["random_return_mean"]}
     except FileNotFoundError:
         pass
-    paper = PAPER_RESULTS.get(a.scenario, {})  # none for the same-domain sanity scenarios
+    paper = PAPER_RESULTS.get(scenario, {})  # none for the same-domain sanity scenarios
+    render_revisions = m.get("render_revisions", {})
+    if same_as:  # the run is reported as the paper scenario's, at its envs' current renderings
+        render_revisions = {**render_revisions, **same_as["render_revisions"]}
     summary = {
-        "scenario": a.scenario, "method": a.method, "tag": a.tag, "seed": m["seed"],
+        "scenario": scenario, "method": a.method, "tag": a.tag, "seed": m["seed"],
         "epochs_done": m["epochs_done"], "epochs_planned": m["epochs_planned"],
         "complete": m["epochs_done"] >= m["epochs_planned"], "env_steps": m["env_steps"],
         "wall_time_s": m["wall_time_s"], "final_return_last10_mean": m["final_return_last10_mean"],
@@ -123,7 +131,8 @@ def cmd_summarize(a, extra):
         "per_epoch": [{k: r[k] for k in PER_EPOCH_KEYS if k in r} for r in m["history"]],
         "eval_returns": m["eval_returns"], "references": refs,
         "paper": {k: paper[k] for k in ("diffil", "d3il", a.method) if k in paper},
-        "config": m["config"], "render_revisions": m.get("render_revisions", {}),
+        "config": m["config"], "render_revisions": render_revisions,
+        **({"same_as": same_as} if same_as else {}),
         "machine": {"platform": platform.platform(), "processor": platform.machine()},
     }
     result = RESULTS / f"learning_{_name(a)}.json"
@@ -140,6 +149,38 @@ def cmd_summarize(a, extra):
                                                  "final_return_last10_mean", "best_epoch_return", "stop_reason")},
                       "final_eval": summary["final_eval"], "health": summary["health"]}, indent=1))
     return 0
+
+
+def _check_same_as(m: dict, scenario: str) -> dict:
+    """``summarize --same-as <paper scenario>``: a run of a view variant (a user scenario whose
+    envs file registers a copy of a paper env) is reported as a run of ``scenario`` only if its
+    scenario hyperparameters are that scenario's and each of its envs that differs by id renders
+    and steps identically to the paper env (:func:`~torchrl_diffil.envs.same_rendering` over one
+    seeded episode). Anything else exits with the difference named and writes nothing."""
+    import yaml
+
+    from torchrl_diffil.envs import render_revision, same_rendering
+    from torchrl_diffil.envs.scenarios import is_paper_scenario, scenario_envs
+    from torchrl_diffil.trainers.run import register_config_envs
+
+    if not is_paper_scenario(scenario):
+        sys.exit(f"--same-as {scenario}: not one of the paper's scenarios")
+    run_s = m["config"]["scenario"]
+    ref = yaml.safe_load((ROOT / "recipes" / "config" / "scenario" / f"{scenario}.yaml").read_text())
+    differ = {k: (run_s.get(k), v) for k, v in ref.items() if k not in ("id", "source", "target") and run_s.get(k) != v}
+    if differ:
+        sys.exit(f"--same-as {scenario}: the run's scenario hyperparameters differ (run, {scenario}): {differ}")
+    envs = m["config"].get("envs")
+    register_config_envs(str(ROOT / envs) if isinstance(envs, str) and not Path(envs).is_absolute() else envs)
+    checks, revisions = {}, {}
+    for mine, theirs in zip((run_s["source"], run_s["target"]), scenario_envs(scenario)):
+        if mine != theirs:
+            check = same_rendering(mine, theirs, steps=200, seed=0)
+            if not check["same"]:
+                sys.exit(f"--same-as {scenario}: env {mine} is not {theirs}: {check}")
+            checks[mine] = {"as": theirs, **check}
+        revisions[theirs] = render_revision(theirs)
+    return {"scenario": scenario, "run_scenario": run_s["id"], "envs": checks, "render_revisions": revisions}
 
 
 def cmd_table(a, extra):
@@ -329,6 +370,9 @@ def main():
     p.add_argument("--tag", default="", help="names a variant run (its own run dir and result files)")
     p.add_argument("--stopped", default=None, metavar="REASON",
                    help="summarize: why the run was stopped before its planned epochs (kept by later summaries; '' clears)")
+    p.add_argument("--same-as", default=None, metavar="SCENARIO",
+                   help="summarize: report a view variant's run as this paper scenario's, once its envs are "
+                        "checked to render and step identically (the result keeps the run's own scenario id)")
     p.add_argument("--upto", type=int, default=None, metavar="EPOCH", help="study: every run as it stood at this epoch")
     argv = sys.argv[1:]
     extra = []

@@ -16,7 +16,7 @@ from torchrl_diffil.data.experts import EXPERTS_VARIABLE, expert_fingerprint, ex
 from torchrl_diffil.envs import (
     ENV_SPECS, PAPER_ENV_IDS, Camera, EnvRegistrationError, EnvSpec, GymnasiumTask, backend_from_description,
     check_env_id, load_envs_file,
-    make_env, register_env, register_envs, registered_env_ids, registered_expert, unregister_env,
+    make_env, register_env, register_envs, registered_env_ids, registered_expert, same_rendering, unregister_env,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -269,6 +269,21 @@ def test_a_registered_env_with_another_camera_gets_another_dataset(tmp_path):
     assert len([d for d in tmp_path.iterdir() if d.is_dir()]) == 2
     assert torch.equal(near.data["observation"], far.data["observation"])  # the same episodes
     assert not torch.equal(near.data["pixels"], far.data["pixels"])  # seen from elsewhere
+
+
+def test_same_rendering_tells_a_copy_of_a_paper_env_from_another_view():
+    """A registered copy of pend's camera and thickening is pend, frame for frame; another camera
+    distance is the same physics seen elsewhere; other sizes are named without stepping."""
+    pend_camera = {"lookat": [0.0, 0.0, 0.6], "distance": 1.35 / 0.8284, "azimuth": 90.0, "elevation": 0.0}
+    register_envs([_entry(id="pend_copy", image_size=32, camera=pend_camera),
+                   _entry(id="pend_wide", image_size=32, camera={**pend_camera, "distance": 3.0}),
+                   _entry(id="pend_48")])
+    copy = same_rendering("pend_copy", "pend", steps=10, seed=1)
+    assert copy["same"] and copy["steps"] == 10 and copy["max_pixel_diff"] == 0.0
+    wide = same_rendering("pend_wide", "pend", steps=10, seed=1)
+    assert not wide["same"] and wide["max_pixel_diff"] > 0 and wide["max_observation_diff"] == 0.0
+    sized = same_rendering("pend_48", "pend", steps=10)
+    assert not sized["same"] and sized["spec_differences"] == {"image_size": (48, 32)} and sized["steps"] == 0
 
 
 def test_a_camera_that_tracks_a_body_keeps_it_centred():

@@ -4,7 +4,7 @@ from .registry import (  # noqa: F401
     ENV_ENTRY_KEYS, ENV_ID_PATTERN, EnvRegistrationError, backend_from_description, changed_renderings, find_transform,
     load_envs_file,
     RENDER_REVISIONS, make_backend, make_env, register_env, register_envs, registered_description, registered_env_ids,
-    registered_expert, render_revision, unregister_env,
+    registered_expert, render_revision, same_rendering, unregister_env,
 )
 from .backends import (  # noqa: F401
     REACHER_TARGETS, Camera, DMControlTask, GymnasiumTask, PhysicsInstability, default_camera, reacher_mjcf,

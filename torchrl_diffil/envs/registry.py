@@ -48,6 +48,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
 from torchrl.envs import Compose, StepCounter, Transform, TransformedEnv
 
 from ..transforms.pixels import SEQ_LEN, MujocoRender, frame_sequence_transforms
@@ -59,7 +60,7 @@ from .specs import ENV_SPECS, FAMILIES, PAPER_ENV_IDS, EnvSpec, check_env_id
 __all__ = ["make_env", "make_backend", "find_transform", "register_env", "register_envs", "unregister_env",
            "registered_env_ids", "registered_expert", "backend_from_description", "load_envs_file",
            "EnvRegistrationError", "ENV_ID_PATTERN", "ENV_ENTRY_KEYS", "RENDER_REVISIONS", "render_revision",
-           "changed_renderings"]
+           "changed_renderings", "same_rendering"]
 
 
 def _forward_speed(physics):
@@ -540,6 +541,58 @@ def make_env(env_id: str, *, from_pixels: bool = True, seed: int | None = None,
     if seed is not None:
         env.set_seed(seed)
     return env
+
+
+def same_rendering(env_a: str, env_b: str, *, steps: int = 200, seed: int = 0) -> dict:
+    """Whether two env ids are one task seen one way: their specs (but the name) are equal and,
+    driven through one seeded episode by the same random actions, their observations, true
+    rewards and rendered frames are identical (e.g. a registered view against the paper env it
+    copies, so that runs on either belong together in a report).
+
+    Returns ``{"steps", "spec_differences", "max_pixel_diff", "max_observation_diff",
+    "max_reward_diff", "same"}``: ``spec_differences`` maps each differing spec field to the two
+    values; ``max_pixel_diff`` is the largest absolute difference of any pixel (uint8 levels).
+    Renders ``steps`` frames of each env (set ``MUJOCO_GL`` first).
+
+    Examples:
+        >>> same_rendering("pend", "pend", steps=3)["same"]
+        True
+    """
+    a, b = ENV_SPECS[check_env_id(env_a)], ENV_SPECS[check_env_id(env_b)]
+    spec_diff = {f.name: (getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a)
+                 if f.name != "name" and getattr(a, f.name) != getattr(b, f.name)}
+    out = {"steps": 0, "spec_differences": spec_diff, "max_pixel_diff": None, "max_observation_diff": None,
+           "max_reward_diff": None, "same": False}
+    if spec_diff:  # different sizes or lengths: nothing to step side by side
+        return out
+    envs = [make_env(e, seed=seed, episode=steps) for e in (env_a, env_b)]
+    gen = torch.Generator().manual_seed(seed)
+    spec = envs[0].action_spec
+    low, high = spec.space.low, spec.space.high
+    diffs = {"pixels": 0.0, "observation": 0.0, "reward": 0.0}
+
+    def compare(tds):
+        for key in ("pixels", "observation"):
+            diffs[key] = max(diffs[key], float((tds[0][key].double() - tds[1][key].double()).abs().max()))
+
+    try:
+        tds = [env.reset() for env in envs]
+        compare(tds)
+        for _ in range(steps):
+            action = low + (high - low) * torch.rand(low.shape, generator=gen, dtype=low.dtype)
+            nxt = [env.step(td.set("action", action.clone()))["next"] for env, td in zip(envs, tds)]
+            compare(nxt)
+            diffs["reward"] = max(diffs["reward"], float((nxt[0]["reward"] - nxt[1]["reward"]).abs().max()))
+            out["steps"] += 1
+            if any(bool(n["done"].any()) for n in nxt):
+                break
+            tds = nxt
+    finally:
+        for env in envs:
+            env.close()
+    out.update(max_pixel_diff=diffs["pixels"], max_observation_diff=diffs["observation"],
+               max_reward_diff=diffs["reward"], same=not any(diffs.values()))
+    return out
 
 
 def find_transform(env: TransformedEnv, transform_type: type[Transform]) -> Transform:
