@@ -55,7 +55,8 @@ PER_EPOCH_KEYS = (
     "grad_encoder/consistency", "grad_encoder/label_seq", "features/frame_std", "features/seq_std",
     "features/frame_gap_se_tl", "features/seq_gap_se_tl", "features/frame_var_min", "features/seq_var_min",
     "reward/learner_per_step", "reward/expert_per_step",
-    "reward/true_progress", "memory/peak_rss_mib", "health/flags", "health/verdict",
+    "reward/true_progress", "reward/random_per_step", "labels/product_target_random_eval",
+    "labels/product_source_random_eval", "memory/peak_rss_mib", "health/flags", "health/verdict",
 )
 
 

@@ -102,6 +102,23 @@ def test_learner_collapse_is_a_warning_that_names_the_fall():
     assert health_flags({**_healthy_row(), "reward/true_progress": 0.0}, old) == []
 
 
+def test_random_target_behaviour_paid_like_the_expert_is_a_warning():
+    """pend-to-cs seed 1, epoch 18: B^TR's label product rose to 0.40 (the expert's 0.67) and the
+    policy fell to ~0: random behaviour paid over half the expert's reward is named."""
+    row = {**_healthy_row(), "reward/expert_per_step": 1.03, "reward/learner_per_step": 0.56,
+           "reward/true_progress": 0.3}
+    flags = health_flags({**row, "reward/random_per_step": 0.9}, [])
+    assert len(flags) == 1 and flags[0].startswith("reward pays random behaviour") and not is_failure(flags[0])
+    assert health_flags({**row, "reward/random_per_step": 0.2}, []) == []  # well below the expert
+    # a signed reward (D3IL's logit) with the expert below 0: random above the expert is flagged
+    signed = {**row, "reward/expert_per_step": -0.5, "reward/learner_per_step": -2.0}
+    assert health_flags({**signed, "reward/random_per_step": -1.0}, []) == []
+    assert health_flags({**signed, "reward/random_per_step": -0.2}, [])[0].startswith("reward pays random")
+    # both about 0: saturation (its own flag), not this one
+    tiny = {**row, "reward/expert_per_step": 1e-4, "reward/learner_per_step": 2e-4}
+    assert health_flags({**tiny, "reward/random_per_step": 5e-4}, []) == []
+
+
 def test_an_undefined_correlation_is_no_flag():
     """A constant true reward (ip's alive bonus) has no correlation to report; a constant learned
     reward is its own failure."""
@@ -253,6 +270,7 @@ def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
     assert "reward/expert_per_step" not in runs["on"].history[0]
     on = runs["on"].history[1]
     assert math.isfinite(on["reward/learner_per_step"]) and math.isfinite(on["reward/expert_per_step"])
+    assert math.isfinite(on["reward/random_per_step"])
     assert on["reward/true_progress"] is not None
     assert "reward/expert_per_step" not in runs["off"].history[1]
     for a, b in ((runs["off"].learner.models, runs["on"].learner.models), (runs["off"].sac_loss, runs["on"].sac_loss)):

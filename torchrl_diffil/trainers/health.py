@@ -60,6 +60,9 @@ EXPLOIT_PROGRESS = 0.5
 #: a learner whose true progress falls below COLLAPSE_PROGRESS after reaching EXPLOIT_PROGRESS
 #: within the last CRITIC_WINDOW epochs has collapsed (a warning: the reward may still be sound)
 COLLAPSE_PROGRESS = 0.1
+#: random target behaviour (B^TR) rewarded above this share of the target expert's reward (or,
+#: for an expert rewarded at or below 0, above the expert) is paid like expert behaviour
+RANDOM_SHARE = 0.5
 
 #: flag prefixes that mean the run is unhealthy. The rest are warnings: a gradient penalty held
 #: above GP_LIMIT (a critic steeper than 1-Lipschitz, as Eq. A.1's placement with a large
@@ -238,7 +241,8 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     the losses' BatchNorm mode ("label modes disagree"), a learner rewarded above the target
     expert while far below it in true reward (:func:`reward_exploitation`: "reward
     exploited"). Warnings: a gradient penalty far above its target ("critic unconstrained"), a
-    reward uncorrelated with the true reward, a learner whose true progress fell from at least
+    reward uncorrelated with the true reward, random target behaviour (``B^TR`` rows) rewarded
+    like the target expert's ("reward pays random behaviour"), a learner whose true progress fell from at least
     halfway to the target expert to near random within the last epochs ("learner collapsed": the
     policy side, e.g. a SAC collapse, when the reward stays correlated with the true reward).
     """
@@ -273,6 +277,10 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
             and progress < EXPLOIT_PROGRESS:
         flags.append(f"reward exploited (learner {learner:.3g}/step vs target expert {expert:.3g}, "
                      f"at {progress:.0%} of the expert's true reward)")
+    paid_random = row.get("reward/random_per_step")
+    if None not in (paid_random, expert) and abs(paid_random) > REWARD_NEAR_ZERO \
+            and paid_random > (RANDOM_SHARE * expert if expert > 0 else expert):
+        flags.append(f"reward pays random behaviour (B^TR {paid_random:.3g}/step vs target expert {expert:.3g})")
     best = [h.get("reward/true_progress") for h in history[-CRITIC_WINDOW:]]
     best = max((b for b in best if b is not None), default=None)
     if progress is not None and best is not None and best >= EXPLOIT_PROGRESS and progress < COLLAPSE_PROGRESS:

@@ -135,6 +135,8 @@ class ImitationTrainer:
         if b.health_expert_steps and "target_random" in learner_cls.static_buffers:
             self.target_expert = load_static_datasets(cfg, progress=cfg.progress, names=("target_expert",),
                                                       size=b.health_expert_steps)["target_expert"]
+            # as many B^TR rows (whole episodes from its start), for the "reward pays random behaviour" check
+            self.target_random_sample = FrameBuffer(data=self.buffers["target_random"].data[:b.health_expert_steps])
         # --- the method: its models, losses and reward ---------------------------------------------
         # seeded again: building a missing dataset draws from the global RNG, and a run must
         # start from the same weights whether its datasets were cached or not
@@ -271,9 +273,11 @@ class ImitationTrainer:
         if expert is None:  # no per-row reward (GWIL)
             return {}
         newest = self.buffers["target_learner"].newest_rows(self.cfg.budget.env_steps_per_epoch)
-        return reward_exploitation(rewards[newest.to(rewards.device)], true[newest], expert,
-                                   self.target_expert.data["reward"],
-                                   float(self.buffers["target_random"].data["reward"].double().mean()))
+        out = reward_exploitation(rewards[newest.to(rewards.device)], true[newest], expert,
+                                  self.target_expert.data["reward"],
+                                  float(self.buffers["target_random"].data["reward"].double().mean()))
+        out["reward/random_per_step"] = float(self.learner.score_rows(self.target_random_sample).double().mean())
+        return out
 
     # ------------------------------------------------------------------------------ SAC
     def rl_phase(self, rewards: torch.Tensor) -> dict:
