@@ -152,6 +152,10 @@ def cmd_summarize(a, extra):
     return 0
 
 
+#: steps of the seeded episode on which ``summarize --same-as`` compares two envs frame by frame
+SAME_AS_STEPS = 200
+
+
 def _check_same_as(m: dict, scenario: str) -> dict:
     """``summarize --same-as <paper scenario>``: a run of a view variant (a user scenario whose
     envs file registers a copy of a paper env) is reported as a run of ``scenario`` only if its
@@ -176,7 +180,7 @@ def _check_same_as(m: dict, scenario: str) -> dict:
     checks, revisions = {}, {}
     for mine, theirs in zip((run_s["source"], run_s["target"]), scenario_envs(scenario)):
         if mine != theirs:
-            check = same_rendering(mine, theirs, steps=200, seed=0)
+            check = same_rendering(mine, theirs, steps=SAME_AS_STEPS, seed=0)
             if not check["same"]:
                 sys.exit(f"--same-as {scenario}: env {mine} is not {theirs}: {check}")
             checks[mine] = {"as": theirs, **check}

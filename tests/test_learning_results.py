@@ -122,6 +122,7 @@ def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_iden
 
     from torchrl_diffil.envs import registered_env_ids, unregister_env
 
+    learning.SAME_AS_STEPS = 20  # the module is loaded per test: no reset needed
     camera = {"lookat": [0.0, 0.0, 0.6], "distance": 1.35 / 0.8284, "azimuth": 90.0, "elevation": 0.0}
     entry = {"dm_control": {"domain": "pendulum", "task": "swingup"}, "state_dim": 3, "action_dim": 1,
              "image_size": 32, "expert_episode_length": 1000, "random_episode_length": 200, "family": "pendulum",
