@@ -121,11 +121,38 @@ def test_label_losses_known_values():
     assert sequence_label_loss(zero, label, zero, 10.0, 1e-3).item() == pytest.approx(10 * log2 + 1e-3 * log2)
     # target sequences are always labelled 0: a confident 0 costs nothing there
     assert sequence_label_loss(zero, label, torch.full((4, 1), -50.0), 1.0, 1.0).item() == pytest.approx(log2)
+    # the B^TR weight variant: the first 2 target rows (B^TR) weighted 10, the other 2 (B^TL) 1e-3,
+    # E_T still the mean over all 4; equal weights are Eq. (A.4) itself
+    mixed = sequence_label_loss(zero, label, zero, 10.0, 1e-3, lambda_target_random=10.0, target_random_rows=2)
+    assert mixed.item() == pytest.approx(10 * log2 + (2 * 10.0 + 2 * 1e-3) / 4 * log2)
+    same = sequence_label_loss(zero, label, zero, 10.0, 1e-3, lambda_target_random=1e-3, target_random_rows=2)
+    assert same.item() == pytest.approx(sequence_label_loss(zero, label, zero, 10.0, 1e-3).item())
+    # its gradient reaches the B^TR logits 10 / 1e-3 times as strongly as the B^TL ones
+    logit_t = torch.zeros(4, 1, requires_grad=True)
+    sequence_label_loss(zero, label, logit_t, 10.0, 1e-3, lambda_target_random=10.0, target_random_rows=2).backward()
+    assert logit_t.grad[0].item() == pytest.approx(1e4 * logit_t.grad[3].item())
     y = torch.tensor([[0.75]])
     logit = torch.logit(y)
     # soft-target BCE is minimised at sigmoid(logit) = y, where it equals the entropy of y
     entropy = -(0.75 * math.log(0.75) + 0.25 * math.log(0.25))
     assert frame_time_label_loss(logit, y).item() == pytest.approx(entropy, rel=1e-5)
+
+
+def test_target_random_label_weight_changes_only_the_sequence_label_term(models):
+    """``lambda_label_seq_target_random`` (a study variant) re-weights B^TR's rows in Eq. (A.4)
+    and nothing else; the models' weights are shared, so every other term is equal."""
+    torch.manual_seed(0)
+    batch = _batch()
+    paper, variant = DIFFILLoss(models), DIFFILLoss(models, lambda_label_seq_target_random=10.0)
+    feats = paper.encode(batch)
+    a, b = paper.generator_loss(batch, features=feats), variant.generator_loss(batch, features=feats)
+    for key in ("loss_generator", "loss_reconstruction", "loss_consistency", "loss_label_frame"):
+        torch.testing.assert_close(a[key], b[key])
+    assert b["loss_label_seq"].item() > a["loss_label_seq"].item()
+    from torchrl_diffil.trainers.config import ConfigError, DIFFILRunConfig, validate
+
+    with pytest.raises(ConfigError, match=r"config key 'lambda_label_seq_target_random' = -1.0: must be >= 0"):
+        validate(DIFFILRunConfig(lambda_label_seq_target_random=-1.0))
 
 
 def test_feature_consistency_stops_gradient_of_target():

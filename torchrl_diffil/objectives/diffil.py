@@ -154,6 +154,8 @@ def sequence_label_loss(
     logit_target: torch.Tensor,
     lambda_source: float = 10.0,
     lambda_target: float = 1e-3,
+    lambda_target_random: float | None = None,
+    target_random_rows: int = 0,
 ) -> torch.Tensor:
     """Sequence label loss ``L_label,s`` of Eq. (A.4).
 
@@ -166,10 +168,20 @@ def sequence_label_loss(
         label_source (torch.Tensor): matching 0/1 labels (1 for ``B^SE``).
         logit_target (torch.Tensor): ``F_s`` logits of the target batch ``B^TR U B^TL``.
         lambda_source, lambda_target (float): ``lambda^S_label,s`` and ``lambda^T_label,s``.
+        lambda_target_random (float, optional): not in the paper (a study variant,
+            docs/stability.md): the weight of the ``B^TR`` rows' term instead of
+            ``lambda_target``, those rows being the first ``target_random_rows`` of
+            ``logit_target``; ``E_T`` stays the mean over all target rows, so
+            ``lambda_target_random = lambda_target`` is Eq. (A.4). ``None``: Eq. (A.4).
     """
     bce_source = F.binary_cross_entropy_with_logits(logit_source, label_source)
-    bce_target = F.binary_cross_entropy_with_logits(logit_target, torch.zeros_like(logit_target))
-    return lambda_source * bce_source + lambda_target * bce_target
+    if lambda_target_random is None:
+        bce_target = F.binary_cross_entropy_with_logits(logit_target, torch.zeros_like(logit_target))
+        return lambda_source * bce_source + lambda_target * bce_target
+    weight = torch.full_like(logit_target, lambda_target)
+    weight[:target_random_rows] = lambda_target_random
+    weighted = F.binary_cross_entropy_with_logits(logit_target, torch.zeros_like(logit_target), weight=weight)
+    return lambda_source * bce_source + weighted
 
 
 def frame_time_label_loss(logit: torch.Tensor, time_label: torch.Tensor) -> torch.Tensor:
@@ -287,6 +299,11 @@ class DIFFILLoss(BufferBatchLoss):
         alpha (float): frame/sequence WGAN balance. Defaults to ``0.5``.
         lambda_label_seq_source (float): ``lambda^S_label,s``. Defaults to ``10``.
         lambda_label_seq_target (float): ``lambda^T_label,s``. Defaults to ``1e-3``.
+        lambda_label_seq_target_random (float, optional): not in the paper (a study variant):
+            the ``B^TR`` rows' weight in the target term of Eq. (A.4) instead of
+            ``lambda^T_label,s`` (:func:`sequence_label_loss`); ``B^TR`` is random behaviour by
+            construction, so calling it non-expert as firmly as ``B^SR`` keeps the alignment from
+            moving it onto the source expert's features. ``None`` (default): Eq. (A.4).
         lambda_label_frame (float): ``lambda_label,f``. Defaults to ``10``.
         use_seq_wgan (bool): ``False`` is 'W/O WGAN (Seq.)': no ``L_disc,s``, ``L_gen,s``,
             ``GP_s``; the frame terms then carry the whole WGAN weight (``w_f = 1``, our
@@ -394,6 +411,7 @@ class DIFFILLoss(BufferBatchLoss):
         alpha: float = 0.5,
         lambda_label_seq_source: float = 10.0,
         lambda_label_seq_target: float = 1e-3,
+        lambda_label_seq_target_random: float | None = None,
         lambda_label_frame: float = 10.0,
         use_seq_wgan: bool = True,
         use_frame_label: bool = True,
@@ -418,6 +436,7 @@ class DIFFILLoss(BufferBatchLoss):
         self.alpha = alpha
         self.lambda_label_seq_source = lambda_label_seq_source
         self.lambda_label_seq_target = lambda_label_seq_target
+        self.lambda_label_seq_target_random = lambda_label_seq_target_random
         self.lambda_label_frame = lambda_label_frame
         self.use_seq_wgan = use_seq_wgan
         self.sequence_only = sequence_only
@@ -575,6 +594,8 @@ class DIFFILLoss(BufferBatchLoss):
             seq_logit[n_s:],
             self.lambda_label_seq_source,
             self.lambda_label_seq_target,
+            self.lambda_label_seq_target_random,
+            target_random_rows=feats.sizes[2],
         )
         correct = ((seq_logit.detach() > 0).float() == seq_label).float()
         for buffer, acc in zip(BUFFER_NAMES, self._split(correct, feats)):

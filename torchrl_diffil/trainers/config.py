@@ -124,6 +124,7 @@ class DIFFILRunConfig:
     rl_batch_size: int = 256
     reconstruction_scale: float = 65536.0
     critic_rows: str = "domains"
+    lambda_label_seq_target_random: Optional[float] = None
     sac_lr: float = 1e-3
     sac_alpha_init: float = 1.0
     gamma: float = 0.99
@@ -236,6 +237,8 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
         _fail("reward_frame_index", cfg.reward_frame_index, "valid: next, current")
     if cfg.critic_rows not in CRITIC_ROWS:
         _fail("critic_rows", cfg.critic_rows, f"valid: {', '.join(CRITIC_ROWS)}")
+    if cfg.lambda_label_seq_target_random is not None and not cfg.lambda_label_seq_target_random >= 0:
+        _fail("lambda_label_seq_target_random", cfg.lambda_label_seq_target_random, "must be >= 0 or null")
     if cfg.reward_batchnorm not in ("running", "recalibrated"):
         _fail("reward_batchnorm", cfg.reward_batchnorm, "valid: running, recalibrated")
     if not cfg.batchnorm_eps > 0:

@@ -28,7 +28,8 @@ def build_models_and_losses(cfg, image_size: int) -> tuple[DIFFILModels, DIFFILL
         cfg.method, models, lambda_disc=s.lambda_disc, lambda_gen=s.lambda_gen,
         lambda_recon=s.lambda_recon, reconstruction_scale=cfg.reconstruction_scale, lambda_fcon=s.lambda_fcon,
         lambda_gp=s.lambda_gp, alpha=s.alpha, lambda_label_seq_source=s.lambda_label_seq_source,
-        lambda_label_seq_target=s.lambda_label_seq_target, lambda_label_frame=s.lambda_label_frame,
+        lambda_label_seq_target=s.lambda_label_seq_target,
+        lambda_label_seq_target_random=cfg.lambda_label_seq_target_random, lambda_label_frame=s.lambda_label_frame,
         gp_scaled_by_disc=s.gp_scaled_by_disc, critic_rows=cfg.critic_rows,
     )
     return models, loss, DIFFILReward.from_loss(loss, frame_index=cfg.reward_frame_index)
