@@ -312,6 +312,7 @@ def cmd_curves(a, extra):
     Written to ``benchmarks/results/curves_<a.scenario>.png``."""
     sys.path.insert(0, str(ROOT))
     from torchrl_diffil.analysis.plotting import figure_factory, save_figure
+    from torchrl_diffil.analysis.report import earlier_renderings
     from torchrl_diffil.objectives import method_label
 
     fig, ax = figure_factory().subplots(figsize=(7, 4))
@@ -322,6 +323,8 @@ def cmd_curves(a, extra):
         label = f"{method_label(r.get('method', 'diffil'))}, seed {r['seed']}" + (f" ({r['tag']})" if r.get("tag") else "")
         if r["scenario"] != a.scenario:  # e.g. a shifted variant of the scenario beside it
             label = f"{r['scenario']}: {label}"
+        # a run on an env's earlier rendering, as the report labels its cells
+        label += "".join(f"; {e} rendering {rev}" for e, rev in earlier_renderings(r).items())
         ax.plot([x["epoch"] for x in rows], [x["eval/return"] for x in rows], lw=0.6, alpha=0.45, color=f"C{i}")
         ax.plot([x["epoch"] for x in rows], [x["eval/last10_mean"] for x in rows], lw=2, color=f"C{i}", label=label)
         finals = [(x["epoch"], x["eval/final_mean"]) for x in r["per_epoch"] if x.get("eval/final_mean") is not None]
