@@ -242,9 +242,10 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     expert while far below it in true reward (:func:`reward_exploitation`: "reward
     exploited"). Warnings: a gradient penalty far above its target ("critic unconstrained"), a
     reward uncorrelated with the true reward, random target behaviour (``B^TR`` rows) rewarded
-    like the target expert's ("reward pays random behaviour"), a learner whose true progress fell from at least
-    halfway to the target expert to near random within the last epochs ("learner collapsed": the
-    policy side, e.g. a SAC collapse, when the reward stays correlated with the true reward).
+    like the target expert's ("reward pays random behaviour"), a learner whose true progress
+    fell from at least halfway to the target expert to near random within the last epochs
+    ("learner collapsed": the policy side, e.g. a SAC collapse, when the reward stays
+    correlated with the true reward).
     """
     flags = []
     # every critic estimate a method logs (DIFF-IL: frame and seq; D3IL: one per critic) and the GP
