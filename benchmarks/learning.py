@@ -171,8 +171,11 @@ def _check_same_as(m: dict, scenario: str) -> dict:
     if not is_paper_scenario(scenario):
         sys.exit(f"--same-as {scenario}: not one of the paper's scenarios")
     run_s = m["config"]["scenario"]
-    ref = yaml.safe_load((ROOT / "recipes" / "config" / "scenario" / f"{scenario}.yaml").read_text())
-    differ = {k: (run_s.get(k), v) for k, v in ref.items() if k not in ("id", "source", "target") and run_s.get(k) != v}
+    # the paper scenarios' files name no visual shifts: a copy must have none either
+    unshifted = {"source_shifts": [], "target_shifts": []}
+    ref = {**unshifted, **yaml.safe_load((ROOT / "recipes" / "config" / "scenario" / f"{scenario}.yaml").read_text())}
+    run_values = {k: run_s.get(k, unshifted.get(k)) for k in ref}
+    differ = {k: (run_values[k], v) for k, v in ref.items() if k not in ("id", "source", "target") and run_values[k] != v}
     if differ:
         sys.exit(f"--same-as {scenario}: the run's scenario hyperparameters differ (run, {scenario}): {differ}")
     envs = m["config"].get("envs")

@@ -152,6 +152,8 @@ def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_iden
             summarize("pend_wide")
         with pytest.raises(SystemExit, match="hyperparameters differ.*lambda_disc"):
             summarize("pend_copy", lambda_disc=1.0)
+        with pytest.raises(SystemExit, match="hyperparameters differ.*target_shifts"):
+            summarize("pend_copy", target_shifts=[{"colour": "brg"}])
     finally:
         for env_id in registered_env_ids():
             unregister_env(env_id)
