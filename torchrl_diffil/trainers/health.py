@@ -100,7 +100,8 @@ def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None
 
 
 def reward_exploitation(learned_learner: torch.Tensor, true_learner: torch.Tensor, learned_expert: torch.Tensor,
-                        true_expert: torch.Tensor, true_random: float) -> dict:
+                        true_expert: torch.Tensor, true_random: float,
+                        learned_random: torch.Tensor | None = None) -> dict:
     """Does the learned reward rank the learner above the target task's own expert while the
     true reward ranks it far below? (Evaluation only: the target expert's rows and every true
     reward are never trained on.)
@@ -110,14 +111,19 @@ def reward_exploitation(learned_learner: torch.Tensor, true_learner: torch.Tenso
     where the learner's mean true reward per step lies between ``B^TR``'s (``true_random``, 0)
     and the expert's (1). A healthy reward cannot be raised above the expert's by behaviour the
     true reward scores low; ``docs/stability.md`` shows the pend-to-cs runs this separates.
+    ``reward/random_per_step`` (when ``learned_random``, the learned reward of ``B^TR`` rows, is
+    given): the mean reward random target behaviour earns, for "reward pays random behaviour".
     """
     t_l, t_e = float(true_learner.double().mean()), float(true_expert.double().mean())
     span = t_e - true_random
-    return {
+    out = {
         "reward/learner_per_step": float(learned_learner.double().mean()),
         "reward/expert_per_step": float(learned_expert.double().mean()),
         "reward/true_progress": (t_l - true_random) / span if abs(span) > 1e-12 else None,
     }
+    if learned_random is not None:
+        out["reward/random_per_step"] = float(learned_random.double().mean())
+    return out
 
 
 @contextmanager

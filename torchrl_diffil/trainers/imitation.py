@@ -273,11 +273,10 @@ class ImitationTrainer:
         if expert is None:  # no per-row reward (GWIL)
             return {}
         newest = self.buffers["target_learner"].newest_rows(self.cfg.budget.env_steps_per_epoch)
-        out = reward_exploitation(rewards[newest.to(rewards.device)], true[newest], expert,
-                                  self.target_expert.data["reward"],
-                                  float(self.buffers["target_random"].data["reward"].double().mean()))
-        out["reward/random_per_step"] = float(self.learner.score_rows(self.target_random_sample).double().mean())
-        return out
+        return reward_exploitation(rewards[newest.to(rewards.device)], true[newest], expert,
+                                   self.target_expert.data["reward"],
+                                   float(self.buffers["target_random"].data["reward"].double().mean()),
+                                   learned_random=self.learner.score_rows(self.target_random_sample))
 
     # ------------------------------------------------------------------------------ SAC
     def rl_phase(self, rewards: torch.Tensor) -> dict:
