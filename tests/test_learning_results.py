@@ -186,3 +186,24 @@ def test_reward_check_splits_steps_by_the_poles_true_state():
     assert bins["between_moving"]["learned_per_step"] == 3.0 and bins["down_still"]["learned_per_step"] == 4.0
     assert bins["between_still"] == {"share": 0.0, "learned_per_step": None}
     assert sum(b["share"] for b in bins.values()) == pytest.approx(1.0)
+
+
+def test_model_step_cost_times_each_methods_own_schedule(tmp_path, monkeypatch):
+    """The cost script builds the method from the recipe config and writes one timed row per method."""
+    spec = importlib.util.spec_from_file_location("model_step_cost_bench", ROOT / "benchmarks" / "model_step_cost.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "cost.json"
+    import torch
+
+    monkeypatch.setattr("torchrl_diffil.runtime.use_recipe_defaults", lambda: None)  # keep this process as it is
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)
+    monkeypatch.setattr("sys.argv", ["model_step_cost.py", "--scenario", "pend-to-pend", "--methods", "tpil",
+                                     "--steps", "1", "--warmup", "0", "--out", str(out)])
+    assert mod.main() == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["method"] == "tpil" and row["steps_timed"] == 1 and row["step_s_mean"] > 0
+    assert row["model_phase_s_per_epoch"] == pytest.approx(row["step_s_mean"] * row["model_train_num"])
+    monkeypatch.setattr("sys.argv", ["model_step_cost.py", "--steps", "0"])
+    with pytest.raises(SystemExit):
+        mod.main()
