@@ -164,7 +164,7 @@ def _check_same_as(m: dict, scenario: str) -> dict:
     seeded episode). Anything else exits with the difference named and writes nothing."""
     import yaml
 
-    from torchrl_diffil.envs import render_revision, same_rendering
+    from torchrl_diffil.envs import registered_description, render_revision, same_rendering
     from torchrl_diffil.envs.scenarios import is_paper_scenario, scenario_envs
     from torchrl_diffil.trainers.run import register_config_envs
 
@@ -180,14 +180,23 @@ def _check_same_as(m: dict, scenario: str) -> dict:
         sys.exit(f"--same-as {scenario}: the run's scenario hyperparameters differ (run, {scenario}): {differ}")
     envs = m["config"].get("envs")
     register_config_envs(str(ROOT / envs) if isinstance(envs, str) and not Path(envs).is_absolute() else envs)
+    recorded = m.get("env_descriptions")  # absent in runs made before it was recorded
+    pairs = list(zip((run_s["source"], run_s["target"]), scenario_envs(scenario)))
+    used_directly = {mine for mine, theirs in pairs if mine == theirs}  # these keep the revision the run saw
     checks, revisions = {}, {}
-    for mine, theirs in zip((run_s["source"], run_s["target"]), scenario_envs(scenario)):
-        if mine != theirs:
-            check = same_rendering(mine, theirs, steps=SAME_AS_STEPS, seed=0)
-            if not check["same"]:
-                sys.exit(f"--same-as {scenario}: env {mine} is not {theirs}: {check}")
-            checks[mine] = {"as": theirs, **check}
-        revisions[theirs] = render_revision(theirs)
+    for mine, theirs in pairs:
+        if mine == theirs:
+            continue
+        today = registered_description(mine)
+        if recorded is not None and recorded.get(mine) != today:
+            sys.exit(f"--same-as {scenario}: env {mine} is registered differently today than when the run "
+                     f"ran (then: {recorded.get(mine)}; now: {today}): the check would not be of the run's view")
+        check = same_rendering(mine, theirs, steps=SAME_AS_STEPS, seed=0)
+        if not check["same"]:
+            sys.exit(f"--same-as {scenario}: env {mine} is not {theirs}: {check}")
+        checks[mine] = {"as": theirs, "description_recorded_by_run": recorded is not None, **check}
+        if theirs not in used_directly:
+            revisions[theirs] = render_revision(theirs)
     return {"scenario": scenario, "run_scenario": run_s["id"], "envs": checks, "render_revisions": revisions}
 
 

@@ -457,3 +457,22 @@ def test_report_keeps_runs_of_an_earlier_rendering_apart(tmp_path):
     summary = _recipe("report").main([str(tmp_path / "old"), str(tmp_path / "new"), "--out", str(tmp_path / "rep")])
     cells = {c["budget"]: c["mean"] for c in summary["cells"]}
     assert cells == {"quick, 6 epochs; cs rendering 1": 150.0, "quick, 6 epochs": 750.0}
+
+
+def test_report_keeps_a_variant_of_the_method_options_apart(tmp_path):
+    """Two seeds of the defaults and one of a study variant (another B^TR label weight) in one
+    tree: the variant is its own cell, named, never averaged into the defaults' cell."""
+    from torchrl_diffil.analysis.report import find_runs, run_budget
+
+    for name, seed, returns, extra in (("a", 0, [700.0] * 12, {}), ("b", 1, [800.0] * 12, {}),
+                                       ("v", 1, [100.0] * 12, {"lambda_label_seq_target_random": 10.0})):
+        path = tmp_path / name / f"seed{seed}"
+        m = _write_metrics(path, "pend-to-pend", "diffil", seed, returns)
+        m["config"].update({"sac_lr": 1e-3, **extra})
+        (path / "metrics.json").write_text(json.dumps(m))
+    runs = find_runs([tmp_path])
+    assert sorted(run_budget(r) for r in runs) == ["quick, 6 epochs", "quick, 6 epochs",
+                                                    "quick, 6 epochs; lambda_label_seq_target_random=10.0"]
+    summary = _recipe("report").main([str(tmp_path), "--out", str(tmp_path / "rep")])
+    cells = {c["budget"]: (c["mean"], c["n"]) for c in summary["cells"]}
+    assert cells == {"quick, 6 epochs": (750.0, 2), "quick, 6 epochs; lambda_label_seq_target_random=10.0": (100.0, 1)}

@@ -103,17 +103,18 @@ def test_learner_collapse_is_a_warning_that_names_the_fall():
 
 
 def test_random_target_behaviour_paid_like_the_expert_is_a_warning():
-    """pend-to-cs seed 1, epoch 18: B^TR's label product rose to 0.40 (the expert's 0.67) and the
-    policy fell to ~0: random behaviour paid over half the expert's reward is named."""
-    row = {**_healthy_row(), "reward/expert_per_step": 1.03, "reward/learner_per_step": 0.56,
-           "reward/true_progress": 0.3}
-    flags = health_flags({**row, "reward/random_per_step": 0.9}, [])
+    """The checkpoints scored offline (docs/stability.md): pend-to-cs seed 1 at epoch 21 paid B^TR
+    1.021 per step against the expert's 1.055 (named); seed 0 at epoch 51, 0.005 against 1.474."""
+    row = {**_healthy_row(), "reward/learner_per_step": 0.56, "reward/true_progress": 0.3}
+    flags = health_flags({**row, "reward/expert_per_step": 1.055, "reward/random_per_step": 1.021}, [])
     assert len(flags) == 1 and flags[0].startswith("reward pays random behaviour") and not is_failure(flags[0])
-    assert health_flags({**row, "reward/random_per_step": 0.2}, []) == []  # well below the expert
+    assert health_flags({**row, "reward/expert_per_step": 1.474, "reward/random_per_step": 0.005}, []) == []
+    assert health_flags({**row, "reward/expert_per_step": 1.0, "reward/random_per_step": 0.49}, []) == []  # under half
     # a signed reward (D3IL's logit) with the expert below 0: random above the expert is flagged
     signed = {**row, "reward/expert_per_step": -0.5, "reward/learner_per_step": -2.0}
     assert health_flags({**signed, "reward/random_per_step": -1.0}, []) == []
     assert health_flags({**signed, "reward/random_per_step": -0.2}, [])[0].startswith("reward pays random")
+    assert health_flags({**signed, "reward/random_per_step": 0.0}, [])[0].startswith("reward pays random")  # ~0 > -0.5
     # both about 0: saturation (its own flag), not this one
     tiny = {**row, "reward/expert_per_step": 1e-4, "reward/learner_per_step": 2e-4}
     assert health_flags({**tiny, "reward/random_per_step": 5e-4}, []) == []

@@ -114,7 +114,8 @@ def test_report_reads_result_jsons_once_the_run_directory_is_gone(learning, tmp_
     assert "| Pend-to-Pend | DIFF-IL | paper, 300 epochs | 1 | 60.0 | 2048 | cpu, 1/1 |" in (tmp_path / "b" / "cost.md").read_text()
 
 
-def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_identically(learning, tmp_path):
+def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_identically(learning, tmp_path,
+                                                                                       monkeypatch):
     """``summarize --same-as``: a run whose target is a registered copy of a paper env's view is
     grouped with that scenario's runs (at today's rendering), after a frame-by-frame check; a
     different view or other hyperparameters are refused, naming the difference."""
@@ -132,10 +133,12 @@ def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_iden
                                              {**entry, "id": "pend_wide", "camera": {**camera, "distance": 3.0}}]}))
     ref = yaml.safe_load((ROOT / "recipes" / "config" / "scenario" / "pend-to-pend.yaml").read_text())
 
-    def summarize(target, **changes):
+    def summarize(target, descriptions=None, **changes):
         m = _metrics(3)
         m["config"] = {"scenario": {**ref, "id": f"pend-to-{target}", "target": target, **changes}, "envs": str(envs)}
         m["render_revisions"] = {"pend": 1, target: 1}
+        if descriptions is not None:
+            m["env_descriptions"] = descriptions
         (tmp_path / "run" / "seed0").mkdir(parents=True, exist_ok=True)
         (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(m))
         a = learning.argparse.Namespace(scenario=f"pend-to-{target}", method="diffil", seed=0, tag="v", stopped=None,
@@ -148,6 +151,16 @@ def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_iden
         assert r["scenario"] == "pend-to-pend" and r["config"]["scenario"]["id"] == "pend-to-pend_copy"
         assert r["same_as"]["envs"]["pend_copy"]["as"] == "pend" and r["same_as"]["envs"]["pend_copy"]["same"]
         assert r["render_revisions"]["pend"] == 1
+        assert not r["same_as"]["envs"]["pend_copy"]["description_recorded_by_run"]
+        from torchrl_diffil.envs import RENDER_REVISIONS, registered_description
+
+        r = summarize("pend_copy", descriptions={"pend_copy": registered_description("pend_copy")})
+        assert r["same_as"]["envs"]["pend_copy"]["description_recorded_by_run"]
+        with pytest.raises(SystemExit, match="pend_copy is registered differently today"):
+            summarize("pend_copy", descriptions={"pend_copy": "another camera"})
+        monkeypatch.setitem(RENDER_REVISIONS, "pend", 2)  # pend re-rendered after the run
+        r = summarize("pend_copy")
+        assert r["render_revisions"]["pend"] == 1  # the source the run used itself: the rendering it saw
         with pytest.raises(SystemExit, match="env pend_wide is not pend"):
             summarize("pend_wide")
         with pytest.raises(SystemExit, match="hyperparameters differ.*lambda_disc"):

@@ -3,6 +3,7 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict
 
 from _batches import BUFFERS, diffil_batch, diffil_buffer
@@ -149,6 +150,19 @@ def test_target_random_label_weight_changes_only_the_sequence_label_term(models)
     for key in ("loss_generator", "loss_reconstruction", "loss_consistency", "loss_label_frame"):
         torch.testing.assert_close(a[key], b[key])
     assert b["loss_label_seq"].item() > a["loss_label_seq"].item()
+    # buffers of unequal sizes: exactly the B^TR rows (2 of them) carry the variant's weight
+    uneven = TensorDict({name: diffil_buffer(n, size=SIZE) for name, n in zip(BUFFERS, (3, 4, 2, 5))},
+                        batch_size=[])
+    feats = variant.encode(uneven)
+    logit = models.label_seq(feats.seq)
+    target = logit[7:]  # after B^SE (3) and B^SR (4)
+    weight = torch.tensor([10.0] * 2 + [1e-3] * 5).unsqueeze(-1)
+    label = torch.zeros_like(logit[:7])
+    label[:3] = 1.0
+    expected = variant.lambda_label_seq_source * F.binary_cross_entropy_with_logits(logit[:7], label) \
+        + (weight * F.binary_cross_entropy_with_logits(target, torch.zeros_like(target), reduction="none")).mean()
+    got = variant.generator_loss(uneven, features=feats)["loss_label_seq"]
+    torch.testing.assert_close(got, expected)
     from torchrl_diffil.trainers.config import ConfigError, DIFFILRunConfig, validate
 
     with pytest.raises(ConfigError, match=r"config key 'lambda_label_seq_target_random' = -1.0: must be >= 0"):

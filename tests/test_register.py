@@ -279,11 +279,20 @@ def test_same_rendering_tells_a_copy_of_a_paper_env_from_another_view():
                    _entry(id="pend_wide", image_size=32, camera={**pend_camera, "distance": 3.0}),
                    _entry(id="pend_48")])
     copy = same_rendering("pend_copy", "pend", steps=10, seed=1)
-    assert copy["same"] and copy["steps"] == 10 and copy["max_pixel_diff"] == 0.0
+    assert copy["same"] and copy["steps"] == 10 and copy["max_pixel_diff"] == 0.0 and not copy["done_differs"]
     wide = same_rendering("pend_wide", "pend", steps=10, seed=1)
     assert not wide["same"] and wide["max_pixel_diff"] > 0 and wide["max_observation_diff"] == 0.0
     sized = same_rendering("pend_48", "pend", steps=10)
     assert not sized["same"] and sized["spec_differences"] == {"image_size": (48, 32)} and sized["steps"] == 0
+
+
+def test_an_identity_check_reads_nan_and_a_different_ending_as_differences():
+    from torchrl_diffil.envs.registry import max_abs_difference
+
+    nan = torch.tensor([1.0, float("nan")])
+    assert max_abs_difference(nan, nan) == float("inf") and max_abs_difference(nan, torch.ones(2)) == float("inf")
+    assert max_abs_difference(torch.tensor([True]), torch.tensor([False])) == 1.0
+    assert max_abs_difference(torch.tensor([2, 5], dtype=torch.uint8), torch.tensor([5, 2], dtype=torch.uint8)) == 3.0
 
 
 def test_a_camera_that_tracks_a_body_keeps_it_centred():

@@ -41,6 +41,7 @@ import numpy as np
 from ..envs import ALL_SCENARIOS, ENV_SPECS, changed_renderings
 from ..envs.scenarios import scenario_envs
 from ..objectives import METHOD_NAMES, METHODS
+from ..trainers.config import variant_options
 from .common import json_safe, method_label, scenario_title
 from .curves import target_references
 from .paper import PAPER_RESULTS
@@ -78,11 +79,15 @@ def earlier_renderings(metrics: dict) -> dict[str, int]:
 def run_budget(metrics: dict) -> str:
     """The budget a run was planned with, as grouped and shown: ``"<name>, <epochs> epochs"``
     (the budget name of its config and the epochs it planned), plus the earlier rendering of an
-    env it ran on (``"; cs rendering 1"``), so such runs are never averaged with today's."""
-    name = ((metrics.get("config") or {}).get("budget") or {}).get("name", "?")
+    env it ran on (``"; cs rendering 1"``) and each method option it changed from the defaults
+    (``"; sac_lr=0.0003"``, :func:`~torchrl_diffil.trainers.config.variant_options`), so such runs
+    are never averaged with today's defaults."""
+    config = metrics.get("config") or {}
+    name = (config.get("budget") or {}).get("name", "?")
     epochs = metrics.get("epochs_planned", "?")
     earlier = "".join(f"; {e} rendering {r}" for e, r in earlier_renderings(metrics).items())
-    return f"{name}, {epochs} epoch{'' if epochs == 1 else 's'}{earlier}"
+    variant = "".join(f"; {k}={v}" for k, v in variant_options(config).items())
+    return f"{name}, {epochs} epoch{'' if epochs == 1 else 's'}{earlier}{variant}"
 
 
 def _run_key(m: dict) -> tuple:

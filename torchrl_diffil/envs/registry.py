@@ -42,6 +42,7 @@ process (a recipe) registers its envs at start-up. A YAML entry::
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import re
 from collections.abc import Callable, Mapping
@@ -543,6 +544,12 @@ def make_env(env_id: str, *, from_pixels: bool = True, seed: int | None = None,
     return env
 
 
+def max_abs_difference(a: torch.Tensor, b: torch.Tensor) -> float:
+    """The largest ``|a - b|`` (booleans as 0/1), a NaN on either side counting as infinite: an
+    identity check must never read a NaN as "no difference"."""
+    return float((a.double() - b.double()).abs().nan_to_num(nan=math.inf).max())
+
+
 def same_rendering(env_a: str, env_b: str, *, steps: int = 200, seed: int = 0) -> dict:
     """Whether two env ids are one task seen one way: their specs (but the name) are equal and,
     driven through one seeded episode by the same random actions, their observations, true
@@ -550,8 +557,10 @@ def same_rendering(env_a: str, env_b: str, *, steps: int = 200, seed: int = 0) -
     copies, so that runs on either belong together in a report).
 
     Returns ``{"steps", "spec_differences", "max_pixel_diff", "max_observation_diff",
-    "max_reward_diff", "same"}``: ``spec_differences`` maps each differing spec field to the two
-    values; ``max_pixel_diff`` is the largest absolute difference of any pixel (uint8 levels).
+    "max_reward_diff", "done_differs", "same"}``: ``spec_differences`` maps each differing spec
+    field to the two values; ``max_pixel_diff`` is the largest absolute difference of any pixel
+    (uint8 levels); a NaN on either side is an infinite difference; ``done_differs``: one env
+    ended the episode at a step where the other did not.
     Renders ``steps`` frames of each env (set ``MUJOCO_GL`` first).
 
     Examples:
@@ -562,18 +571,18 @@ def same_rendering(env_a: str, env_b: str, *, steps: int = 200, seed: int = 0) -
     spec_diff = {f.name: (getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a)
                  if f.name != "name" and getattr(a, f.name) != getattr(b, f.name)}
     out = {"steps": 0, "spec_differences": spec_diff, "max_pixel_diff": None, "max_observation_diff": None,
-           "max_reward_diff": None, "same": False}
+           "max_reward_diff": None, "done_differs": None, "same": False}
     if spec_diff:  # different sizes or lengths: nothing to step side by side
         return out
     envs = [make_env(e, seed=seed, episode=steps) for e in (env_a, env_b)]
     gen = torch.Generator().manual_seed(seed)
     spec = envs[0].action_spec
     low, high = spec.space.low, spec.space.high
-    diffs = {"pixels": 0.0, "observation": 0.0, "reward": 0.0}
+    diffs = {"pixels": 0.0, "observation": 0.0, "reward": 0.0, "done": 0.0}
 
-    def compare(tds):
-        for key in ("pixels", "observation"):
-            diffs[key] = max(diffs[key], float((tds[0][key].double() - tds[1][key].double()).abs().max()))
+    def compare(tds, keys=("pixels", "observation")):
+        for key in keys:
+            diffs[key] = max(diffs[key], max_abs_difference(tds[0][key], tds[1][key]))
 
     try:
         tds = [env.reset() for env in envs]
@@ -581,8 +590,7 @@ def same_rendering(env_a: str, env_b: str, *, steps: int = 200, seed: int = 0) -
         for _ in range(steps):
             action = low + (high - low) * torch.rand(low.shape, generator=gen, dtype=low.dtype)
             nxt = [env.step(td.set("action", action.clone()))["next"] for env, td in zip(envs, tds)]
-            compare(nxt)
-            diffs["reward"] = max(diffs["reward"], float((nxt[0]["reward"] - nxt[1]["reward"]).abs().max()))
+            compare(nxt, ("pixels", "observation", "reward", "done"))
             out["steps"] += 1
             if any(bool(n["done"].any()) for n in nxt):
                 break
@@ -591,7 +599,7 @@ def same_rendering(env_a: str, env_b: str, *, steps: int = 200, seed: int = 0) -
         for env in envs:
             env.close()
     out.update(max_pixel_diff=diffs["pixels"], max_observation_diff=diffs["observation"],
-               max_reward_diff=diffs["reward"], same=not any(diffs.values()))
+               max_reward_diff=diffs["reward"], done_differs=bool(diffs["done"]), same=not any(diffs.values()))
     return out
 
 

@@ -20,7 +20,7 @@ from ..objectives.methods import METHOD_NAMES, METHODS
 from .learners import D3ILConfig, DeGAILConfig, GWILConfig, TPILConfig
 
 __all__ = ["ScenarioConfig", "BudgetConfig", "DIFFILRunConfig", "ConfigError", "validate", "METHOD_NAMES", "config_from_dict",
-           "FAMILY_DEFAULTS", "SCENARIO_HYPERPARAMETERS"]
+           "FAMILY_DEFAULTS", "SCENARIO_HYPERPARAMETERS", "METHOD_OPTIONS", "variant_options"]
 
 
 class ConfigError(ValueError):
@@ -159,6 +159,22 @@ class DIFFILRunConfig:
         # must stay unresolved so that a scenario file's target decides the family
         if isinstance(self.scenario, ScenarioConfig):
             self.scenario.resolve()
+
+
+#: the run-level options that change what a method learns: a run with another value of one is a
+#: variant, which reports keep apart from the defaults' runs (machine settings such as threads,
+#: bf16, device or the logger are not among them)
+METHOD_OPTIONS = ("critic_steps_per_generator_step", "rl_batch_size", "reconstruction_scale", "critic_rows",
+                  "lambda_label_seq_target_random", "sac_lr", "sac_alpha_init", "gamma", "tau", "reward_frame_index",
+                  "reward_batchnorm", "batchnorm_recalibration_batches", "batchnorm_eps", "batchnorm_momentum")
+
+
+def variant_options(config: dict) -> dict:
+    """Of a run's stored config (``metrics.json["config"]``), the :data:`METHOD_OPTIONS` whose value
+    is not today's default, ``{option: value}``; an option the config lacks predates it and ran
+    as its default."""
+    default = DIFFILRunConfig()
+    return {k: config[k] for k in METHOD_OPTIONS if k in config and config[k] != getattr(default, k)}
 
 
 def _fail(key, value, why):

@@ -285,8 +285,10 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
         flags.append(f"reward exploited (learner {learner:.3g}/step vs target expert {expert:.3g}, "
                      f"at {progress:.0%} of the expert's true reward)")
     paid_random = row.get("reward/random_per_step")
-    if None not in (paid_random, expert) and abs(paid_random) > REWARD_NEAR_ZERO \
-            and paid_random > (RANDOM_SHARE * expert if expert > 0 else expert):
+    # a positive expert reward: over a share of it (and not ~0); one at or below 0 (a signed reward): above it
+    if None not in (paid_random, expert) and (
+            paid_random > max(RANDOM_SHARE * expert, REWARD_NEAR_ZERO) if expert > 0
+            else paid_random > expert + REWARD_NEAR_ZERO):
         flags.append(f"reward pays random behaviour (B^TR {paid_random:.3g}/step vs target expert {expert:.3g})")
     best = [h.get("reward/true_progress") for h in history[-CRITIC_WINDOW:]]
     best = max((b for b in best if b is not None), default=None)

@@ -43,7 +43,7 @@ from tqdm import tqdm
 from ..data import FrameBuffer, load_or_build_dataset, transitions_from_rollout
 from ..data.buffer import frame_replay_buffer
 from ..data.datasets import collect_transitions
-from ..envs import ENV_SPECS, make_env, render_revision
+from ..envs import ENV_SPECS, make_env, registered_description, render_revision
 from ..modules.fused import cpu_bf16_supported
 from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
 from ..objectives import BUFFER_NAMES
@@ -75,6 +75,18 @@ def render_revisions(cfg: DIFFILRunConfig) -> dict[str, int]:
     """The rendering revision of the run's source and target envs (``envs.RENDER_REVISIONS``), as
     ``metrics.json`` records it: a run resumes only under the revisions it was made with."""
     return {env_id: render_revision(env_id) for env_id in (cfg.scenario.source, cfg.scenario.target)}
+
+
+def env_descriptions(cfg: DIFFILRunConfig) -> dict[str, str]:
+    """What each of the run's registered (non-paper) envs rendered when it ran
+    (``envs.registered_description``), as ``metrics.json`` records it: a later check that the
+    run's view equals a paper env's compares this, not the envs file as it is by then."""
+    out = {}
+    for env_id in (cfg.scenario.source, cfg.scenario.target):
+        text = registered_description(env_id)
+        if text is not None:
+            out[env_id] = text
+    return out
 
 
 def run_image_size(cfg: DIFFILRunConfig) -> int:
@@ -469,7 +481,7 @@ class ImitationTrainer:
             "wall_time_s": self.wall, "final_return_last10_mean": sum(last10) / len(last10) if last10 else None,
             "final_eval": self.final_eval, "health": health_summary(self.history),
             "eval_returns": self.eval_returns, "history": self.history, "config": asdict(self.cfg),
-            "render_revisions": render_revisions(self.cfg),
+            "render_revisions": render_revisions(self.cfg), "env_descriptions": env_descriptions(self.cfg),
         }
         (self.run_dir / "metrics.json").write_text(json.dumps(summary, indent=2))
         return summary
