@@ -17,7 +17,7 @@ critic_steps_per_generator_step: 5   # the paper's 5:1 critic:generator ratio (n
 rl_batch_size: 256
 reconstruction_scale: 65536.0  # image error x 256^2: a squared error on the 0-255 scale, as the authors' code
                           # computes it (1: plain MSE, under which the term barely reaches the encoder; docs/stability.md)
-lambda_label_seq_target_random: null  # B^TR rows' weight in Eq. A.4's target term; null: the paper's lambda^T for every target row (a study variant, docs/stability.md)
+lambda_label_seq_target_random: null  # B^TR rows' weight in Eq. A.4's target term; null: the paper's lambda^T for every target row; 0.01: the authors' code's B^TR:B^TL ratio of 10 (a study variant, docs/stability.md)
 critic_rows: domains     # rows the WGAN critics compare: domains (B^SE+B^SR vs B^TR+B^TL, paper 4.1) or random (B^SR vs B^TR only; a study variant, docs/stability.md)
 sac_lr: 1.0e-3            # the paper's shared table ("Optimizer 1e-3"); the study's runs use it (docs/stability.md)
 sac_alpha_init: 1.0       # SAC's initial entropy weight (torchrl's default 1.0)
