@@ -102,6 +102,24 @@ def test_learner_collapse_is_a_warning_that_names_the_fall():
     assert health_flags({**_healthy_row(), "reward/true_progress": 0.0}, old) == []
 
 
+def test_a_failed_exploration_episode_of_a_policy_that_still_solves_the_task_is_no_collapse():
+    """cs-to-pend seed 1 on cs rendering 2, epochs 13-16: the collected (exploration) episodes went
+    124 % -> -1 % of the way to the expert while the evaluations alternated 937 / 0 / 981 / 0 of
+    1000 steps (pend: random ~0, expert ~0.8 per step). A collapse needs the evaluation near
+    random on this epoch and the last."""
+    scale = {"reward/true_random_per_step": 0.0, "reward/true_expert_per_step": 0.8}
+    history = [{**scale, "reward/true_progress": 1.24, "eval/return_per_step": 0.937}]
+    row = {**_healthy_row(), **scale, "reward/true_progress": -0.01, "eval/return_per_step": 0.0}
+    assert health_flags(row, history) == []
+    history.append(row)
+    flags = health_flags({**row, "eval/return_per_step": 0.001}, history)  # two evaluations near 0
+    assert len(flags) == 1 and flags[0].startswith("learner collapsed")
+    from torchrl_diffil.trainers.health import eval_progress
+
+    assert eval_progress({**scale, "eval/return_per_step": 0.4}) == pytest.approx(0.5)
+    assert eval_progress(scale) is None and eval_progress({"eval/return_per_step": 0.4}) is None
+
+
 def test_random_target_behaviour_paid_like_the_expert_is_a_warning():
     """The checkpoints scored offline (docs/stability.md): pend-to-cs seed 1 at epoch 21 paid B^TR
     1.021 per step against the expert's 1.055 (named); seed 0 at epoch 51, 0.005 against 1.474."""

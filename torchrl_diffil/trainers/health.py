@@ -120,6 +120,8 @@ def reward_exploitation(learned_learner: torch.Tensor, true_learner: torch.Tenso
         "reward/learner_per_step": float(learned_learner.double().mean()),
         "reward/expert_per_step": float(learned_expert.double().mean()),
         "reward/true_progress": (t_l - true_random) / span if abs(span) > 1e-12 else None,
+        # the scale of true_progress, for placing the evaluation's return on it ("learner collapsed")
+        "reward/true_random_per_step": true_random, "reward/true_expert_per_step": t_e,
     }
     if learned_random is not None:
         out["reward/random_per_step"] = float(learned_random.double().mean())
@@ -238,6 +240,17 @@ def encoder_gradient_norms(loss, tensordict) -> dict:
 _CRITIC_NAMES = {"model/wasserstein_frame": "frame W", "model/wasserstein_seq": "seq W", "model/gradient_penalty": "GP"}
 
 
+def eval_progress(row: dict) -> float | None:
+    """Where the epoch's evaluation return lies between random target behaviour (0) and the
+    target expert (1) per step, on :func:`reward_exploitation`'s true-reward scale; ``None``
+    without an evaluation or that scale in the row."""
+    ret, lo, hi = (row.get(k) for k in ("eval/return_per_step", "reward/true_random_per_step",
+                                         "reward/true_expert_per_step"))
+    if None in (ret, lo, hi) or abs(hi - lo) <= 1e-12:
+        return None
+    return (ret - lo) / (hi - lo)
+
+
 def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     """Named problems of one epoch's diagnostics (``row``) given the epochs before it.
 
@@ -251,7 +264,8 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     like the target expert's ("reward pays random behaviour"), a learner whose true progress
     fell from at least halfway to the target expert to near random within the last epochs
     ("learner collapsed": the policy side, e.g. a SAC collapse, when the reward stays
-    correlated with the true reward).
+    correlated with the true reward; where evaluated, the evaluation of this epoch and the last
+    must be near random too, :func:`eval_progress`).
     """
     flags = []
     # every critic estimate a method logs (DIFF-IL: frame and seq; D3IL: one per critic) and the GP
@@ -292,7 +306,12 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
         flags.append(f"reward pays random behaviour (B^TR {paid_random:.3g}/step vs target expert {expert:.3g})")
     best = [h.get("reward/true_progress") for h in history[-CRITIC_WINDOW:]]
     best = max((b for b in best if b is not None), default=None)
-    if progress is not None and best is not None and best >= EXPLOIT_PROGRESS and progress < COLLAPSE_PROGRESS:
+    # the policy too, where evaluated: this epoch's and the last one's evaluation near random (a
+    # single failed exploration episode of a bimodal task, e.g. a missed swing-up, is no collapse)
+    evaluated = [eval_progress(r) for r in (*history[-1:], row)]
+    policy_fell = all(e < COLLAPSE_PROGRESS for e in evaluated if e is not None)
+    if progress is not None and best is not None and best >= EXPLOIT_PROGRESS and progress < COLLAPSE_PROGRESS \
+            and policy_fell:
         corr = row.get("reward/corr_true")
         reward_note = f"; learned reward r={corr:.2f} with the true reward" if corr is not None else ""
         flags.append(f"learner collapsed (true progress {best:.0%} -> {round(progress, 2) or 0.0:.0%} "
