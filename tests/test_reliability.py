@@ -111,6 +111,38 @@ def test_a_run_made_under_an_older_rendering_refuses_to_resume(tmp_path):
     check_render_revisions(cfg, run)  # made under the current rendering: resumable
 
 
+def test_a_run_of_a_registered_env_described_otherwise_refuses_to_resume(tmp_path):
+    """A registered env's description (camera, task, size) is recorded in metrics.json; a resume
+    under another registration of the same id is refused, naming both."""
+    import json
+
+    from torchrl_diffil.envs import register_envs, registered_description, unregister_env
+    from torchrl_diffil.trainers.config import ConfigError
+    from torchrl_diffil.trainers.run import check_render_revisions
+
+    entry = {"id": "pend_view", "dm_control": {"domain": "pendulum", "task": "swingup"}, "state_dim": 3,
+             "action_dim": 1, "image_size": 32, "expert_episode_length": 1000, "random_episode_length": 200,
+             "family": "pendulum", "camera": {"lookat": [0.0, 0.0, 0.6], "distance": 2.0}}
+    register_envs([entry])
+    try:
+        cfg = tiny_config(tmp_path / "run", tmp_path / "data", resume=True)
+        cfg.scenario.target = "pend_view"
+        from torchrl_diffil.trainers.imitation import env_descriptions
+
+        assert env_descriptions(cfg) == {"pend_view": registered_description("pend_view")}  # what a run records
+        run = tmp_path / "run"
+        run.mkdir()
+        recorded = {"render_revisions": {"pend": 1, "pend_view": 1}, "env_descriptions": {"pend_view": "another camera"}}
+        (run / "metrics.json").write_text(json.dumps(recorded))
+        with pytest.raises(ConfigError, match=r"env 'pend_view' was registered as 'another camera', now as .*cannot resume"):
+            check_render_revisions(cfg, run)
+        recorded["env_descriptions"]["pend_view"] = registered_description("pend_view")
+        (run / "metrics.json").write_text(json.dumps(recorded))
+        check_render_revisions(cfg, run)  # registered as it was: resumable
+    finally:
+        unregister_env("pend_view")
+
+
 def test_full_disk_at_checkpoint_write_names_the_path(tmp_path, monkeypatch):
     import errno
 

@@ -80,20 +80,27 @@ def make_logger(kind: str, run_dir: Path, name: str):
 
 def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path, purpose: str = "resume") -> None:
     """A run resumes (or is analysed: ``purpose``) only under the rendering its ``B^TL`` frames
-    were made with: a paper env whose rendering changed since (``envs.RENDER_REVISIONS``) is a
-    :class:`ConfigError`."""
+    were made with: a paper env whose rendering changed since (``envs.RENDER_REVISIONS``), or a
+    registered env described otherwise than the run recorded (``metrics.json``
+    ``env_descriptions``), is a :class:`ConfigError`."""
     import json
 
-    from ..envs import changed_renderings, render_revision
+    from ..envs import changed_renderings, registered_description, render_revision
 
-    metrics = run_dir / "metrics.json"
+    metrics = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").exists() else {}
+    envs = (cfg.scenario.source, cfg.scenario.target)
     # runs from before the revisions were recorded saw revision 1 of every env
-    stored = json.loads(metrics.read_text()).get("render_revisions", {}) if metrics.exists() else {}
-    for env_id, then in changed_renderings(stored, (cfg.scenario.source, cfg.scenario.target)).items():
+    for env_id, then in changed_renderings(metrics.get("render_revisions", {}), envs).items():
         raise ConfigError(
             f"{run_dir} was made when env {env_id!r} rendered as revision {then} (now {render_revision(env_id)}: "
             f"see docs/design.md, \"D3IL's renderings\"); its stored frames would mix two views, so it cannot "
             f"{purpose}: start a new run in another out_dir (nothing was changed)")
+    for env_id, then in (metrics.get("env_descriptions") or {}).items():  # absent in older runs
+        if env_id in envs and registered_description(env_id) != then:
+            raise ConfigError(
+                f"{run_dir} was made when env {env_id!r} was registered as {then!r}, now as "
+                f"{registered_description(env_id)!r}; its stored frames would mix two views, so it cannot {purpose}: "
+                f"register it as it was, or start a new run in another out_dir (nothing was changed)")
 
 
 def run_diffil(cfg: DIFFILRunConfig) -> dict:
