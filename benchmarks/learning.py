@@ -164,7 +164,7 @@ def _check_same_as(m: dict, scenario: str) -> dict:
     seeded episode). Anything else exits with the difference named and writes nothing."""
     import yaml
 
-    from torchrl_diffil.envs import registered_description, render_revision, same_rendering
+    from torchrl_diffil.envs import changed_registrations, render_revision, same_rendering
     from torchrl_diffil.envs.scenarios import is_paper_scenario, scenario_envs
     from torchrl_diffil.trainers.run import register_config_envs
 
@@ -187,10 +187,9 @@ def _check_same_as(m: dict, scenario: str) -> dict:
     for mine, theirs in pairs:
         if mine == theirs:
             continue
-        today = registered_description(mine)
-        if recorded is not None and recorded.get(mine) != today:
+        for then, now in changed_registrations(recorded or {}, [mine]).values():
             sys.exit(f"--same-as {scenario}: env {mine} is registered differently today than when the run "
-                     f"ran (then: {recorded.get(mine)}; now: {today}): the check would not be of the run's view")
+                     f"ran (then: {then}; now: {now}): the check would not be of the run's view")
         check = same_rendering(mine, theirs, steps=SAME_AS_STEPS, seed=0)
         if not check["same"]:
             sys.exit(f"--same-as {scenario}: env {mine} is not {theirs}: {check}")

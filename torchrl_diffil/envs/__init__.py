@@ -1,7 +1,8 @@
 """The paper's ten environments and fourteen scenarios (Appendix B.2, Table 1), and your own
 environments by registration (:func:`register_env`, :func:`register_envs`)."""
 from .registry import (  # noqa: F401
-    ENV_ENTRY_KEYS, ENV_ID_PATTERN, EnvRegistrationError, backend_from_description, changed_renderings, find_transform,
+    ENV_ENTRY_KEYS, ENV_ID_PATTERN, EnvRegistrationError, backend_from_description, changed_registrations,
+    changed_renderings, find_transform,
     load_envs_file,
     RENDER_REVISIONS, make_backend, make_env, register_env, register_envs, registered_description, registered_env_ids,
     registered_expert, render_revision, same_rendering, unregister_env,

@@ -61,7 +61,7 @@ from .specs import ENV_SPECS, FAMILIES, PAPER_ENV_IDS, EnvSpec, check_env_id
 __all__ = ["make_env", "make_backend", "find_transform", "register_env", "register_envs", "unregister_env",
            "registered_env_ids", "registered_expert", "backend_from_description", "load_envs_file",
            "EnvRegistrationError", "ENV_ID_PATTERN", "ENV_ENTRY_KEYS", "RENDER_REVISIONS", "render_revision",
-           "changed_renderings", "same_rendering"]
+           "changed_registrations", "changed_renderings", "same_rendering"]
 
 
 def _forward_speed(physics):
@@ -128,6 +128,13 @@ def changed_renderings(seen: Mapping[str, int], env_ids) -> dict[str, int]:
     """Of ``env_ids``, those that render differently today than ``seen`` records (a run's
     ``render_revisions``; an env it lacks: revision 1), each with the revision it saw."""
     return {e: seen.get(e, 1) for e in dict.fromkeys(env_ids) if seen.get(e, 1) != RENDER_REVISIONS.get(e, 1)}
+
+
+def changed_registrations(seen: Mapping[str, str], env_ids) -> dict[str, tuple[str, str | None]]:
+    """Of ``env_ids``, the registered envs described otherwise today than ``seen`` records (a run's
+    ``env_descriptions``; an env it lacks is not checked), each as ``(then, now)``."""
+    return {e: (seen[e], registered_description(e)) for e in dict.fromkeys(env_ids)
+            if e in seen and registered_description(e) != seen[e]}
 
 
 def make_backend(env_id: str):

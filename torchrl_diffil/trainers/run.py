@@ -85,7 +85,7 @@ def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path, purpose: str = "
     ``env_descriptions``), is a :class:`ConfigError`."""
     import json
 
-    from ..envs import changed_renderings, registered_description, render_revision
+    from ..envs import changed_registrations, changed_renderings, render_revision
 
     metrics = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").exists() else {}
     envs = (cfg.scenario.source, cfg.scenario.target)
@@ -95,12 +95,12 @@ def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path, purpose: str = "
             f"{run_dir} was made when env {env_id!r} rendered as revision {then} (now {render_revision(env_id)}: "
             f"see docs/design.md, \"D3IL's renderings\"); its stored frames would mix two views, so it cannot "
             f"{purpose}: start a new run in another out_dir (nothing was changed)")
-    for env_id, then in (metrics.get("env_descriptions") or {}).items():  # absent in older runs
-        if env_id in envs and registered_description(env_id) != then:
-            raise ConfigError(
-                f"{run_dir} was made when env {env_id!r} was registered as {then!r}, now as "
-                f"{registered_description(env_id)!r}; its stored frames would mix two views, so it cannot {purpose}: "
-                f"register it as it was, or start a new run in another out_dir (nothing was changed)")
+    # absent in older runs
+    for env_id, (then, now) in changed_registrations(metrics.get("env_descriptions") or {}, envs).items():
+        raise ConfigError(
+            f"{run_dir} was made when env {env_id!r} was registered as {then!r}, now as {now!r}; its stored "
+            f"frames would mix two views, so it cannot {purpose}: register it as it was, or start a new run "
+            f"in another out_dir (nothing was changed)")
 
 
 def run_diffil(cfg: DIFFILRunConfig) -> dict:
