@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import re
 import shlex
 import subprocess
@@ -96,7 +95,7 @@ def cmd_run(a, extra):
 
 def cmd_summarize(a, extra):
     sys.path.insert(0, str(ROOT))
-    from torchrl_diffil.runtime import use_recipe_defaults
+    from torchrl_diffil.runtime import machine_info, use_recipe_defaults
 
     use_recipe_defaults()  # before the env modules import mujoco
     from torchrl_diffil.analysis.curves import plot_learning_curve
@@ -134,7 +133,7 @@ def cmd_summarize(a, extra):
         "paper": {k: paper[k] for k in ("diffil", "d3il", a.method) if k in paper},
         "config": m["config"], "render_revisions": render_revisions,
         **({"same_as": same_as} if same_as else {}),
-        "machine": {"platform": platform.platform(), "processor": platform.machine()},
+        "machine": machine_info(),
     }
     result = RESULTS / f"learning_{_name(a)}.json"
     # why a run stopped before its planned epochs: given once, kept by later summaries of the same

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -101,7 +100,7 @@ def main() -> int:
     if a.steps < 1 or a.warmup < 0 or a.threads < 1:
         p.error("--steps and --threads must be >= 1, --warmup >= 0")
 
-    from torchrl_diffil.runtime import use_recipe_defaults
+    from torchrl_diffil.runtime import machine_info, use_recipe_defaults
 
     use_recipe_defaults()
     import torch
@@ -115,8 +114,7 @@ def main() -> int:
         print(f"{method:8s} {r['step_s_mean']:.3f} s/step (min {r['step_s_min']:.3f}, max {r['step_s_max']:.3f}) "
               f"-> model phase {r['model_phase_s_per_epoch']:.0f} s/epoch", flush=True)
     out = {"rows": rows, "threads": a.threads, "bf16": a.bf16, "torch": torch.__version__,
-           "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                       "cpus": os.cpu_count()},
+           "machine": machine_info(),
            "load_average_1min": {"before": load_before, "after": os.getloadavg()[0]},
            "note": "synthetic batches; the load average says what else ran beside (docs/measurements.md)"}
     a.out.parent.mkdir(parents=True, exist_ok=True)

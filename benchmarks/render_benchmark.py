@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from pathlib import Path
 
-from torchrl_diffil.runtime import use_recipe_defaults
+from torchrl_diffil.runtime import machine_info, use_recipe_defaults
 
 use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
 
@@ -128,8 +127,8 @@ def main(argv=None):
         print(f"{env_id:8s} {r['image_size']:3d} {r['torchrl_env']:12.0f} {r['raw_loop']:9.0f} "
               f"{r['ratio_to_raw']:6.2f} {r['default_render']:8.0f}", flush=True)
     out = {
-        "machine": {"processor": platform.processor() or platform.machine(), "cpus": torch.get_num_threads(),
-                    "platform": platform.platform(), "torch": torch.__version__, "mujoco": mujoco.__version__},
+        "machine": {**machine_info(), "threads": torch.get_num_threads(), "torch": torch.__version__,
+                    "mujoco": mujoco.__version__},
         "steps": a.steps, "target_ratio": 0.8, "envs": rows,
         "min_ratio": min(r["ratio_to_raw"] for r in rows.values()),
     }

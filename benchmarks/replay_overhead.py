@@ -11,7 +11,6 @@ blocks in one process (benchmarks/_timing.py), on one thread.
 from __future__ import annotations
 
 import json
-import platform
 import sys
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from _timing import interleaved_rates  # noqa: E402
+from torchrl_diffil.runtime import machine_info  # noqa: E402
 from torchrl_diffil.data.buffer import TRANSITION_KEYS, FrameBuffer, frame_replay_buffer  # noqa: E402
 
 KEYS = ("pixels_seq", "step_count", "episode_length")
@@ -62,7 +62,7 @@ def main(n: int = 50_000, batch: int = 128, steps: int = 2000, block: int = 100)
         "overhead_ms_per_batch": per_batch_ms["replay_buffer"] - per_batch_ms["direct_gather"],
         "overhead_s_per_epoch_at_100_model_steps": (per_batch_ms["replay_buffer"] - per_batch_ms["direct_gather"]) * 100 / 1000,
         "batches_timed_each": steps, "block": block, "threads": 1,
-        "machine": {"platform": platform.platform(), "processor": platform.machine()},
+        "machine": machine_info(),
     }
     out = ROOT / "benchmarks" / "results" / "replay_overhead.json"
     out.write_text(json.dumps(res, indent=2))

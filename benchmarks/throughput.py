@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import os
 import subprocess
 import sys
 import time
@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
+from torchrl_diffil.runtime import machine_info, use_recipe_defaults  # noqa: E402
 
 use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
 import torch  # noqa: E402
@@ -286,8 +286,7 @@ def main():
     if a.table:
         print(markdown(json.loads(Path(a.out).read_text())))
         return
-    res = {"machine": {"platform": platform.platform(), "processor": platform.machine(),
-                       "cpus": len(__import__("os").sched_getaffinity(0)), "torch": torch.__version__}}
+    res = {"machine": {**machine_info(), "cpus_usable": len(os.sched_getaffinity(0)), "torch": torch.__version__}}
     q = a.quick
     if "sac" not in a.skip:
         torch.set_num_threads(1)

@@ -410,6 +410,8 @@ def test_report_puts_comparison_methods_beside_their_paper_numbers_and_diffil_at
     for e, row in enumerate(d["history"], 1):  # the running last-10 mean the trainer logs
         row["eval/last10_mean"] = float(np.mean(d["eval_returns"][:e]))
     d["history"][-1]["memory/peak_rss_mib"] = 1234.0
+    d["config"].update(bf16=True, device="cpu", threads_model=1, threads_rl=1)
+    d["machine"] = {"cpu": "Some CPU", "torch_cpu_capability": "AVX512"}  # as a result JSON records it
     (runs / "diffil" / "metrics.json").write_text(json.dumps(d))
     # the same budget, stopped early (marked *)
     _write_metrics(runs / "tpil", "cs-to-pend", "tpil", 0, [5.0, 7.0, 9.0], epochs_planned=6, per_epoch=1)
@@ -426,7 +428,10 @@ def test_report_puts_comparison_methods_beside_their_paper_numbers_and_diffil_at
     # TPIL ran 3 epochs (3,000 env steps): DIFF-IL's last-10 mean there is the mean of its first 3 episodes
     assert "| CS-to-Pend | TPIL | 0 | 3,000 | 7.00 | 200.00 |" in md
     cost = (out / "cost.md").read_text()
-    assert "| CS-to-Pend | DIFF-IL | quick, 6 epochs | 1 | 0.2 | 1234 |" in cost
+    lines = {line.split(" | ")[1]: line for line in cost.splitlines() if line.startswith("| CS-to-Pend |")}
+    # the precision and CPU beside the cost: bf16 runs several times faster on CPUs with bf16 kernels
+    assert lines["DIFF-IL"].startswith("| CS-to-Pend | DIFF-IL | quick, 6 epochs | 1 | 0.2 | 1234 | cpu, bf16, 1/1 | ")
+    assert lines["DIFF-IL"].endswith(" | Some CPU (AVX512) |") and lines["TPIL"].endswith(" | — |")
 
 
 def test_analysis_of_a_comparison_method_run_says_what_covers_it(tmp_path):

@@ -40,6 +40,17 @@ def _summarize(learning, tmp_path, epochs, *flags, planned=300):
     return json.loads((tmp_path / "results" / "learning_pend-to-pend_t.json").read_text())
 
 
+def test_summary_records_the_cpu_its_costs_were_measured_on(learning, tmp_path):
+    import os
+
+    import torch
+
+    machine = _summarize(learning, tmp_path, 3)["machine"]
+    # the report's cost table prints it: the same run costs several times more on a CPU without bf16 kernels
+    assert machine["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert machine["cpus"] == os.cpu_count() and "cpu" in machine
+
+
 def test_stop_reason_is_kept_and_shown(learning, tmp_path, capsys):
     assert _summarize(learning, tmp_path, 3)["stop_reason"] is None
     assert _summarize(learning, tmp_path, 4, "target met")["stop_reason"] == "target met"
@@ -97,7 +108,7 @@ def test_report_reads_result_jsons_once_the_run_directory_is_gone(learning, tmp_
 
     m = _metrics(12)  # planned 300: an incomplete run
     m["history"][-1]["memory/peak_rss_mib"] = 2048.0
-    m["config"] = {"budget": {"name": "paper"}, "device": "cpu", "threads_model": 1, "threads_rl": 1}
+    m["config"] = {"budget": {"name": "paper"}, "device": "cpu", "bf16": False, "threads_model": 1, "threads_rl": 1}
     (tmp_path / "run" / "seed0").mkdir(parents=True)
     (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(m))
     a = learning.argparse.Namespace(scenario="pend-to-pend", method="diffil", seed=0, tag="t", stopped=None)
@@ -111,7 +122,10 @@ def test_report_reads_result_jsons_once_the_run_directory_is_gone(learning, tmp_
     (cell,) = from_result["cells"]
     assert cell["values"] == [pytest.approx(sum(10.0 * e for e in range(3, 13)) / 10)] == from_run["cells"][0]["values"]
     assert cell["run_dirs"] == [str(result)] and cell["incomplete"] == 1
-    assert "| Pend-to-Pend | DIFF-IL | paper, 300 epochs | 1 | 60.0 | 2048 | cpu, 1/1 |" in (tmp_path / "b" / "cost.md").read_text()
+    # the result JSON adds the CPU it was summarized on
+    cost_row = "| Pend-to-Pend | DIFF-IL | paper, 300 epochs | 1 | 60.0 | 2048 | cpu, fp32, 1/1 |"
+    assert f"{cost_row} — |" in (tmp_path / "a" / "cost.md").read_text()
+    assert cost_row in (tmp_path / "b" / "cost.md").read_text()
 
 
 def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_identically(learning, tmp_path,

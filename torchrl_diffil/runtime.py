@@ -37,6 +37,7 @@ process-wide change to tensordict, which is why it is opt-in.
 from __future__ import annotations
 
 import os
+import platform
 import sys
 import warnings
 from dataclasses import dataclass, field
@@ -45,7 +46,7 @@ import torch
 from tensordict import TensorDictBase
 
 __all__ = ["use_recipe_defaults", "RecipeDefaults", "RECIPE_ENVIRON", "FASTPATH_VARIABLE",
-           "install_fastpath", "uninstall_fastpath", "fastpath_installed"]
+           "install_fastpath", "uninstall_fastpath", "fastpath_installed", "machine_info"]
 
 #: Variables :func:`use_recipe_defaults` sets where they are unset (see the module docstring).
 RECIPE_ENVIRON: dict[str, str] = {"MUJOCO_GL": "egl", "LP_NUM_THREADS": "0"}
@@ -86,6 +87,21 @@ def use_recipe_defaults() -> RecipeDefaults:
     if os.environ.get(FASTPATH_VARIABLE, "1") != "0":
         install_fastpath()
     return RecipeDefaults(environ_set=environ_set, fastpath=fastpath_installed())
+
+
+def machine_info() -> dict[str, str | int | None]:
+    """What a timing was measured on, for result files: OS, CPU model, core count and the CPU
+    kernels torch dispatches to (``AVX2``, ``AVX512``: bf16 autocast is fast only with the
+    latter's bf16 kernels, so costs differ several-fold between such CPUs; docs/measurements.md)."""
+    cpu = None
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next((line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")), None)
+    except OSError:  # not Linux
+        pass
+    return {"platform": platform.platform(), "processor": platform.machine(),
+            "cpu": cpu or platform.processor() or None, "cpus": os.cpu_count(),
+            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability()}
 
 
 # --------------------------------------------------------------------------- from_any fast path

@@ -304,18 +304,33 @@ def cost_table(runs: list[dict]) -> str:
     for m in runs:
         groups.setdefault((m["scenario"], m["method"], run_budget(m)), []).append(m)
     scenarios, methods = _scenario_order({k[0] for k in groups}), _method_order({k[1] for k in groups})
-    lines = ["| scenario | method | budget | runs | s / epoch | peak memory (MiB) | device, threads (model/RL) |",
-             "| --- | --- | --- | ---: | ---: | ---: | --- |"]
+    lines = ["| scenario | method | budget | runs | s / epoch | peak memory (MiB) | device, precision, threads "
+             "(model/RL) | CPU (torch kernels) |", "| --- | --- | --- | ---: | ---: | ---: | --- | --- |"]
     for key in sorted(groups, key=lambda k: (scenarios.index(k[0]), methods.index(k[1]), k[2])):
         costs = [run_cost(m) for m in groups[key]]
         secs = [c[0] for c in costs if c[0] is not None]
         mems = [c[1] for c in costs if c[1] is not None]
-        hw = sorted({f"{(m.get('config') or {}).get('device', '?')}, {(m.get('config') or {}).get('threads_model', '?')}"
-                     f"/{(m.get('config') or {}).get('threads_rl', '?')}" for m in groups[key]})
         lines.append(f"| {scenario_title(key[0])} | {method_label(key[1])} | {key[2]} | {len(groups[key])} | "
                      f"{f'{np.mean(secs):.1f}' if secs else '—'} | {f'{max(mems):.0f}' if mems else '—'} | "
-                     f"{'; '.join(hw)} |")
+                     f"{'; '.join(sorted({_run_settings(m) for m in groups[key]}))} | "
+                     f"{'; '.join(sorted({_run_cpu(m) for m in groups[key]}))} |")
     return "\n".join(lines)
+
+
+def _run_settings(metrics: dict) -> str:
+    """A run's device, precision and threads, as its config records them."""
+    c = metrics.get("config") or {}
+    precision = "?" if "bf16" not in c else ("bf16" if c["bf16"] else "fp32")
+    return f"{c.get('device', '?')}, {precision}, {c.get('threads_model', '?')}/{c.get('threads_rl', '?')}"
+
+
+def _run_cpu(metrics: dict) -> str:
+    """The CPU a summarized run was timed on (``machine`` of a result JSON; ``—`` when unrecorded):
+    bf16 autocast is fast only with AVX-512 bf16 kernels, so costs differ several-fold by CPU."""
+    mach = metrics.get("machine") or {}
+    if not mach.get("cpu"):
+        return "—"
+    return f"{mach['cpu']} ({mach['torch_cpu_capability']})" if mach.get("torch_cpu_capability") else mach["cpu"]
 
 
 def last10_at_steps(metrics: dict, env_steps: int) -> float | None:
