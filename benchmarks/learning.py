@@ -56,6 +56,8 @@ PER_EPOCH_KEYS = (
     "reward/learner_per_step", "reward/expert_per_step",
     "reward/true_progress", "reward/random_per_step", "labels/product_target_random_eval",
     "labels/product_source_random_eval", "memory/peak_rss_mib", "health/flags", "health/verdict",
+    # the learner's side, for telling a SAC collapse from a reward failure; the model phase's share of the cost
+    "sac/alpha", "sac/entropy", "time/model_s",
 )
 
 
