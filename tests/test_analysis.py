@@ -462,6 +462,10 @@ def test_report_keeps_runs_of_an_earlier_rendering_apart(tmp_path):
     summary = _recipe("report").main([str(tmp_path / "old"), str(tmp_path / "new"), "--out", str(tmp_path / "rep")])
     cells = {c["budget"]: c["mean"] for c in summary["cells"]}
     assert cells == {"quick, 6 epochs; cs rendering 1": 150.0, "quick, 6 epochs": 750.0}
+    # a state-based method's run does not depend on the rendering: one cell with today's runs
+    for method in ("gwil", "oracle_sac"):
+        assert earlier_renderings({**old, "method": method}) == {}
+        assert run_budget({**old, "method": method}) == "quick, 6 epochs"
 
 
 def test_report_keeps_a_variant_of_the_method_options_apart(tmp_path):

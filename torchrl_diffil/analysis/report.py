@@ -70,7 +70,11 @@ def _as_metrics(m: dict) -> dict:
 
 def earlier_renderings(metrics: dict) -> dict[str, int]:
     """The run's paper envs that render differently today (``envs.RENDER_REVISIONS``), with the
-    revision the run saw (``metrics["render_revisions"]``; runs from before it was recorded: 1)."""
+    revision the run saw (``metrics["render_revisions"]``; runs from before it was recorded: 1).
+    None for a method that never sees frames (``MethodSpec.from_pixels``): its runs hold as they are."""
+    spec = METHODS.get(metrics.get("method"))
+    if spec is not None and not spec.from_pixels:
+        return {}
     scenario = (metrics.get("config") or {}).get("scenario") or {}
     envs = [e for e in (scenario.get("source"), scenario.get("target")) if e]
     return changed_renderings(metrics.get("render_revisions") or {}, envs)

@@ -25,6 +25,8 @@ class MethodSpec:
         loss_flags: keyword switches of :class:`~torchrl_diffil.objectives.DIFFILLoss` that
             make this method (empty for the full method and for the comparison methods).
         paper_column: the column of the paper's Table 1 that reports it (``None``: not in Table 1).
+        from_pixels: whether its models see the rendered frames (``False``: GWIL and the oracle
+            learn from true states only, so their results do not depend on how an env renders).
     """
 
     name: str
@@ -32,10 +34,12 @@ class MethodSpec:
     learner: str = "diffil"
     loss_flags: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
     paper_column: str | None = None
+    from_pixels: bool = True
 
 
-def _spec(name: str, label: str, learner: str = "diffil", paper_column: str | None = None, **flags: bool) -> MethodSpec:
-    return MethodSpec(name, label, learner, MappingProxyType(flags), paper_column)
+def _spec(name: str, label: str, learner: str = "diffil", paper_column: str | None = None, from_pixels: bool = True,
+          **flags: bool) -> MethodSpec:
+    return MethodSpec(name, label, learner, MappingProxyType(flags), paper_column, from_pixels)
 
 
 #: DIFF-IL, the component ablations of the paper's §5.4 "Component Evaluation", the
@@ -49,9 +53,9 @@ METHODS: MappingProxyType = MappingProxyType({s.name: s for s in (
     # in Table 1's column order
     _spec("d3il", "D3IL", "d3il", paper_column="D3IL"),
     _spec("degail", "DeGAIL", "degail", paper_column="DeGAIL"),
-    _spec("gwil", "GWIL", "gwil", paper_column="GWIL"),
+    _spec("gwil", "GWIL", "gwil", paper_column="GWIL", from_pixels=False),
     _spec("tpil", "TPIL", "tpil", paper_column="TPIL"),
-    _spec("oracle_sac", "SAC (true reward)", "oracle_sac"),
+    _spec("oracle_sac", "SAC (true reward)", "oracle_sac", from_pixels=False),
 )})
 
 METHOD_NAMES: tuple[str, ...] = tuple(METHODS)
