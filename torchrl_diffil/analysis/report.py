@@ -71,7 +71,7 @@ def _as_metrics(m: dict) -> dict:
 def earlier_renderings(metrics: dict) -> dict[str, int]:
     """The run's paper envs that render differently today (``envs.RENDER_REVISIONS``), with the
     revision the run saw (``metrics["render_revisions"]``; runs from before it was recorded: 1).
-    None for a method that never sees frames (``MethodSpec.from_pixels``): its runs hold as they are."""
+    Empty for a method that never sees frames (``MethodSpec.from_pixels``): its runs hold as they are."""
     spec = METHODS.get(metrics.get("method"))
     if spec is not None and not spec.from_pixels:
         return {}
