@@ -246,9 +246,10 @@ def test_config_values_are_checked():
         _learner(feature_batch_size=0)
 
 
-def test_positive_reward_sets_the_saturation_range():
-    assert _learner().reward_max is None  # the mixed reward is signed
-    assert _learner(reward_form="positive").reward_max == pytest.approx(-math.log(1e-7))
+def test_reward_form_sets_the_saturation_range():
+    top = -math.log(1e-7)
+    assert _learner().reward_range == pytest.approx((-top, top))  # the mixed reward is signed
+    assert _learner(reward_form="positive").reward_range == pytest.approx((0.0, top))
 
 
 def test_one_epoch_of_the_trainer(tmp_path, data_dir):

@@ -280,7 +280,10 @@ def test_one_epoch_of_the_real_trainer(tmp_path, data_dir):
         assert math.isfinite(row[f"model/{key}"]), key
     for key in ("mi_expert", "mi_prior", *(f"d_{b}" for b in BUFFERS), *(f"reward_{b}" for b in BUFFERS)):
         assert math.isfinite(row[f"degail/{key}"]), key
-    assert math.isfinite(row["reward/mean"]) and "reward/frac_near_zero" not in row  # signed reward: no [0, max] range
+    assert math.isfinite(row["reward/mean"])
+    # the signed mixed reward is measured at its two logarithmic ends; 0 is its middle, not an end
+    assert 0 <= row["reward/frac_near_min"] <= 1 and 0 <= row["reward/frac_near_max"] <= 1
+    assert "reward/frac_near_zero" not in row
     learner = trainer.learner
     # the bulk relabel equals the reward transform on B^TL's gathered rows
     buf = trainer.buffers["target_learner"]

@@ -201,7 +201,7 @@ def test_learner_rewards_are_per_episode_gw_rewards_standardised():
     # normalize=False: the raw rewards, each episode's summing to minus its GW distance
     plain = _learner(normalize=False).rewards(buf, None)
     torch.testing.assert_close(plain, raw.float())
-    assert learner.reward_max is None and learner.batch_keys == () and learner.static_buffers == ("source_expert",)
+    assert learner.reward_range is None and learner.batch_keys == () and learner.static_buffers == ("source_expert",)
     assert learner.diagnostics(None, 1)["gwil/episodes"] == 3
 
 

@@ -27,17 +27,30 @@ EPS = 1e-12
 def test_reward_distribution_shares_and_correlation():
     cap = -math.log(EPS)
     r = torch.tensor([0.0, 0.0, 1.0, cap])
-    stats = reward_distribution(r, 2 * r + 1, -math.log(EPS))
+    stats = reward_distribution(r, 2 * r + 1, (0.0, cap))
     assert stats["reward/frac_near_zero"] == 0.5 and stats["reward/frac_near_max"] == 0.25
     assert stats["reward/corr_true"] == pytest.approx(1.0)
-    assert reward_distribution(r, -r, -math.log(EPS))["reward/corr_true"] == pytest.approx(-1.0)
+    assert "reward/frac_near_min" not in stats  # (0, -ln eps) has no negative end
+    assert reward_distribution(r, -r, (0.0, cap))["reward/corr_true"] == pytest.approx(-1.0)
     # a constant reward has no correlation (undefined), not 0
-    assert reward_distribution(torch.ones(5), torch.arange(5.0), -math.log(EPS))["reward/corr_true"] is None
+    assert reward_distribution(torch.ones(5), torch.arange(5.0), (0.0, cap))["reward/corr_true"] is None
     with pytest.raises(ValueError, match="true rewards"):
-        reward_distribution(r, torch.ones(3), -math.log(EPS))
+        reward_distribution(r, torch.ones(3), (0.0, cap))
     # a reward without a bounded range (the true reward of oracle_sac) has no saturation shares
     unbounded = reward_distribution(r, r, None)
-    assert "reward/frac_near_zero" not in unbounded and "reward/frac_near_max" not in unbounded
+    assert not any(k.startswith("reward/frac_near") for k in unbounded)
+
+
+def test_signed_reward_saturation_is_measured_at_both_logarithmic_ends():
+    # a GAIL "mixed" reward log D - log(1 - D) in (ln eps, -ln eps): D ~ 0, 0.5, 0.5, ~1
+    top = -math.log(1e-7)
+    r = torch.tensor([-top, 0.0, 0.0004, 0.9 * top])
+    stats = reward_distribution(r, None, (-top, top))
+    assert stats["reward/frac_near_min"] == 0.25 and stats["reward/frac_near_max"] == 0.25
+    assert "reward/frac_near_zero" not in stats  # 0 is the middle of this range, not an end
+    # GAIL's "negative" log(D + eps) in (ln eps, 0): its top end is linear, so "near" is within 1e-3
+    neg = reward_distribution(torch.tensor([-top, -0.0005, -0.5]), None, (-top, 0.0))
+    assert neg["reward/frac_near_min"] == pytest.approx(1 / 3) and neg["reward/frac_near_zero"] == pytest.approx(1 / 3)
 
 
 def _healthy_row():
@@ -50,6 +63,7 @@ def _healthy_row():
     ({"model/gradient_penalty": 12.0}, "critic unconstrained"),
     ({"reward/frac_near_zero": 0.95}, "reward saturated at 0"),
     ({"reward/frac_near_max": 0.95}, "reward saturated at -ln eps"),
+    ({"reward/frac_near_min": 0.95}, "reward saturated at ln eps"),
     ({"reward/std": 0.0}, "reward constant"),
     ({"labels/max_mode_gap": 0.6}, "label modes disagree"),
     ({"reward/corr_true": -0.3}, "reward uncorrelated"),

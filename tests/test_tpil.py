@@ -202,10 +202,10 @@ def test_reward_transform_equals_the_bulk_relabel_and_the_formula(models):
     assert all(m.training for m in models.modules())  # modes restored
 
 
-def test_reward_max_follows_the_reward_kind(models):
-    assert TPILLoss(models).reward_max == pytest.approx(-math.log(1e-12))
-    assert TPILLoss(models, reward="prob").reward_max == 1.0
-    assert TPILLoss(models, reward="logit").reward_max is None
+def test_reward_range_follows_the_reward_kind(models):
+    assert TPILLoss(models).reward_range == pytest.approx((0.0, -math.log(1e-12)))
+    assert TPILLoss(models, reward="prob").reward_range == (0.0, 1.0)
+    assert TPILLoss(models, reward="logit").reward_range is None
 
 
 # --- the learner and the trainer ---------------------------------------------------------------
@@ -244,5 +244,5 @@ def test_one_epoch_of_the_real_trainer(tmp_path, data_dir):
                 "model/acc_expert_target_learner", "tpil/acc_domain", "tpil/expert_prob_target_learner",
                 "reward/mean"):
         assert math.isfinite(row[key]), key
-    assert trainer.learner.reward_max == pytest.approx(-math.log(1e-12))
+    assert trainer.learner.reward_range == pytest.approx((0.0, -math.log(1e-12)))
     assert not any(f.startswith("reward constant") for f in row.get("health/flags", []))

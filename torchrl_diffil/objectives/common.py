@@ -1,17 +1,52 @@
-"""What every loss module of this package shares: the four buffers' names and the key plumbing
-of a TorchRL ``LossModule`` that reads a batch with one sub-tensordict per buffer."""
+"""What every loss module of this package shares: the four buffers' names, the key plumbing
+of a TorchRL ``LossModule`` that reads a batch with one sub-tensordict per buffer, and the
+GAIL discriminator reward that DeGAIL and D3IL both take from their code."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import torch
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.objectives.common import LossModule
 
-__all__ = ["BUFFER_NAMES", "BufferBatchLoss"]
+__all__ = ["BUFFER_NAMES", "BufferBatchLoss", "GAIL_REWARD_FORMS", "gail_reward", "gail_reward_range"]
 
 #: the four buffers of paper Appendix B.1, in the order every batch and table uses:
 #: ``B^SE``, ``B^SR`` (source expert / random), ``B^TR``, ``B^TL`` (target random / learner)
 BUFFER_NAMES = ("source_expert", "source_random", "target_random", "target_learner")
+
+#: the reward forms of a GAIL discriminator in DeGAIL's and D3IL's code (``d_rew``): ``mixed``
+#: (both codes' default), ``positive`` (GAIL's ``-log(1 - D)``), ``negative`` (``log D``)
+GAIL_REWARD_FORMS = ("mixed", "positive", "negative")
+
+
+def gail_reward(logit: torch.Tensor, form: str = "mixed", eps: float = 1e-7) -> torch.Tensor:
+    """The imitation reward from a discriminator's logit, ``D = sigmoid(logit)`` (computed in fp32).
+
+    ``mixed``: ``log(D + eps) - log(1 - D + eps)``; ``positive``: ``-log(1 - D + eps)``;
+    ``negative``: ``log(D + eps)``. ``eps`` is the stability constant (``1e-7`` in both codes).
+    Sources: DeGAIL ``gail_models.py`` ``VisualDiscriminator.get_reward`` (``d_stability_constant``),
+    D3IL ``D3ILModelwithPolicy.get_reward`` (``_epsilon``).
+    """
+    if form not in GAIL_REWARD_FORMS:
+        raise ValueError(f"reward form must be one of {GAIL_REWARD_FORMS}, got {form!r}.")
+    d = torch.sigmoid(logit.float())
+    if form == "positive":
+        return -torch.log(1 - d + eps)
+    if form == "negative":
+        return torch.log(d + eps)
+    return torch.log(d + eps) - torch.log(1 - d + eps)
+
+
+def gail_reward_range(form: str, eps: float = 1e-7) -> tuple[float, float]:
+    """The bounds of :func:`gail_reward` over ``D`` in ``[0, 1]``, to within ``eps``: ``mixed``
+    ``(ln eps, -ln eps)``, ``positive`` ``(0, -ln eps)``, ``negative`` ``(ln eps, 0)`` (what the
+    health flags call a saturated reward is measured against them)."""
+    if form not in GAIL_REWARD_FORMS:
+        raise ValueError(f"reward form must be one of {GAIL_REWARD_FORMS}, got {form!r}.")
+    top = -math.log(eps)
+    return {"mixed": (-top, top), "positive": (0.0, top), "negative": (-top, 0.0)}[form]
 
 
 class BufferBatchLoss(LossModule):

@@ -47,7 +47,7 @@ from torch import nn
 
 
 from ..modules.d3il import D3ILModels, DOMAINS
-from .common import BUFFER_NAMES, BufferBatchLoss
+from .common import BUFFER_NAMES, GAIL_REWARD_FORMS, BufferBatchLoss, gail_reward, gail_reward_range
 from .diffil import gradient_penalty, wgan_critic_loss
 
 __all__ = [
@@ -70,8 +70,8 @@ __all__ = [
 #: target = non-expert target data + the learner's)
 BUFFER_DOMAIN = {"source_expert": "source", "source_random": "source",
                  "target_random": "target", "target_learner": "target"}
-#: the code's ``d_rew`` choices: ``log D - log(1 - D)``, ``-log(1 - D)``, ``log D``
-REWARD_FORMS = ("mixed", "positive", "negative")
+#: the code's ``d_rew`` choices (``mixed`` is its default)
+REWARD_FORMS = GAIL_REWARD_FORMS
 
 SE, SR, TR, TL = BUFFER_NAMES
 
@@ -173,24 +173,10 @@ def reward_discriminator_loss(logit_expert: torch.Tensor, logit_nonexpert: torch
     return F.binary_cross_entropy_with_logits(logits, labels)
 
 
-def d3il_reward(logit: torch.Tensor, form: str = "mixed", eps: float = 1e-7) -> torch.Tensor:
-    """The D3IL reward of a target sequence from the reward discriminator's logit, D3IL code
-    ``D3ILModelwithPolicy.get_reward``, with ``D = sigmoid(logit)`` on ``E_b^T(o_seq,t+1)``:
-
-    * ``"mixed"`` (the code's default ``d_rew``): ``log(D + eps) - log(1 - D + eps)``;
-    * ``"positive"``: ``-log(1 - D + eps)`` (GAIL's), in ``[0, -ln eps]``;
-    * ``"negative"``: ``log(D + eps)``.
-
-    ``eps = 1e-7`` is the code's ``self._epsilon``.
-    """
-    if form not in REWARD_FORMS:
-        raise ValueError(f"reward form must be one of {REWARD_FORMS}, got {form!r}.")
-    p = torch.sigmoid(logit)
-    if form == "positive":
-        return -torch.log(1 - p + eps)
-    if form == "negative":
-        return torch.log(p + eps)
-    return torch.log(p + eps) - torch.log(1 - p + eps)
+#: the D3IL reward of a target sequence from the reward discriminator's logit on
+#: ``E_b^T(o_seq,t+1)``: :func:`~torchrl_diffil.objectives.common.gail_reward` (D3IL code
+#: ``D3ILModelwithPolicy.get_reward``; ``mixed`` is its default ``d_rew``, ``eps = 1e-7`` its ``_epsilon``)
+d3il_reward = gail_reward
 
 
 # -----------------------------------------------------------------------------------------
@@ -416,12 +402,10 @@ class D3ILLoss(BufferBatchLoss):
 
 
     @property
-    def reward_max(self) -> float | None:
-        """Top of the reward's range for the "saturated" health flag: ``-ln eps`` for the
-        ``"positive"`` form; ``None`` for the others (signed rewards, not a ``[0, max]`` range)."""
-        if self.reward_form == "positive":
-            return -float(torch.log(torch.tensor(self.reward_eps, dtype=torch.float64)))
-        return None
+    def reward_range(self) -> tuple[float, float]:
+        """Bounds of the reward (:func:`~torchrl_diffil.objectives.common.gail_reward_range`), for the
+        "saturated" health flags."""
+        return gail_reward_range(self.reward_form, self.reward_eps)
 
     # --- inputs and encoders ----------------------------------------------------------------
     def _pixels(self, tensordict: TensorDictBase, names: Sequence[str]) -> dict[str, torch.Tensor]:

@@ -38,7 +38,7 @@ from torch import nn
 
 from ..modules.degail import DeGAILModels
 from ..modules.networks import concat_sequence_features
-from .common import BUFFER_NAMES, BufferBatchLoss
+from .common import BUFFER_NAMES, GAIL_REWARD_FORMS, BufferBatchLoss, gail_reward, gail_reward_range
 
 __all__ = [
     "DeGAILLoss",
@@ -55,9 +55,8 @@ __all__ = [
 ]
 
 LN2 = math.log(2.0)
-#: the original's three reward forms (``d_rew``): ``mixed`` (its default and the notebook's),
-#: ``positive`` (GAIL's ``-log(1 - D)``), ``negative`` (``log D``)
-REWARD_FORMS = ("mixed", "positive", "negative")
+#: the original's three reward forms (``d_rew``; ``mixed`` is its default and the notebook's)
+REWARD_FORMS = GAIL_REWARD_FORMS
 
 
 # -----------------------------------------------------------------------------------------
@@ -171,21 +170,9 @@ def dual_constant_loss(log_constant: torch.Tensor, mi_estimate: torch.Tensor, ma
     return log_constant * (max_mi - mi_estimate).detach()
 
 
-def degail_reward(logit: torch.Tensor, form: str = "mixed", eps: float = 1e-7) -> torch.Tensor:
-    """The imitation reward from the discriminator's logit, ``D = sigmoid(logit)``.
-
-    ``mixed`` (the original's default and its notebook's): ``log(D + eps) - log(1 - D + eps)``;
-    ``positive``: ``-log(1 - D + eps)``; ``negative``: ``log(D + eps)``. ``eps`` is the stability
-    constant ``d_stability_constant``. Source: ``gail_models.py``, ``VisualDiscriminator.get_reward``.
-    """
-    d = torch.sigmoid(logit.float())
-    if form == "mixed":
-        return torch.log(d + eps) - torch.log(1 - d + eps)
-    if form == "positive":
-        return -torch.log(1 - d + eps)
-    if form == "negative":
-        return torch.log(d + eps)
-    raise ValueError(f"reward form must be one of {REWARD_FORMS}, got {form!r}.")
+#: the reward from the discriminator's logit: :func:`~torchrl_diffil.objectives.common.gail_reward`
+#: (the original's ``gail_models.py``, ``VisualDiscriminator.get_reward``)
+degail_reward = gail_reward
 
 
 # -----------------------------------------------------------------------------------------
@@ -549,6 +536,12 @@ class DeGAILLoss(BufferBatchLoss):
         return out
 
     # --- the reward --------------------------------------------------------------------------
+    @property
+    def reward_range(self) -> tuple[float, float]:
+        """Bounds of the reward (:func:`~torchrl_diffil.objectives.common.gail_reward_range`), for the
+        "saturated" health flags."""
+        return gail_reward_range(self.reward, self.stability_constant)
+
     def reward_head(self, z_seq: torch.Tensor) -> torch.Tensor:
         """Rewards ``[N, 1]`` (:func:`degail_reward`) of sequence latents ``[N, L * D]``."""
         return degail_reward(self.models.discriminator(z_seq), self.reward, self.stability_constant)

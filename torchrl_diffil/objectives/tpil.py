@@ -279,11 +279,12 @@ class TPILLoss(BufferBatchLoss):
 
     # --- reward -----------------------------------------------------------------------------
     @property
-    def reward_max(self) -> float | None:
-        """Top of the reward's range: ``-ln eps`` (``"gail"``), ``1`` (``"prob"``), none (``"logit"``)."""
+    def reward_range(self) -> tuple[float, float] | None:
+        """Bounds of the reward, for the "saturated" health flags: ``(0, -ln eps)`` (``"gail"``),
+        ``(0, 1)`` (``"prob"``), none (``"logit"``, the exact logit: unbounded)."""
         if self.reward == "gail":
-            return -math.log(self.reward_eps)
-        return 1.0 if self.reward == "prob" else None
+            return 0.0, -math.log(self.reward_eps)
+        return (0.0, 1.0) if self.reward == "prob" else None
 
     @property
     def reward_encoder(self) -> nn.Module:

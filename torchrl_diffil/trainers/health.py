@@ -40,7 +40,7 @@ __all__ = [
 
 #: a reward below this is "near 0" (label product F_s·F_f below ~1e-3)
 REWARD_NEAR_ZERO = 1e-3
-#: a reward above this share of the top of its range (``-ln eps``) is "near -ln eps" (label product within ~eps**0.5 of 1)
+#: a reward past this share of a logarithmic end of its range (``-ln eps``) is "near" it (label product within ~eps**0.5 of 1)
 REWARD_NEAR_MAX_SHARE = 0.5
 #: share of B^TL rows near one end that makes the reward "saturated"
 SATURATED_SHARE = 0.9
@@ -70,14 +70,22 @@ RANDOM_SHARE = 0.5
 FAILURES = ("critic diverging", "reward saturated", "reward constant", "label modes disagree", "reward exploited")
 
 
-def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None, reward_max: float | None) -> dict:
-    """Mean, std, shares near ``0`` and near the top of the range ``[0, reward_max]`` (for
-    DIFF-IL ``-ln eps``), and the Pearson correlation with the true target reward (stored in
-    ``B^TL`` for evaluation only; it never trains anything).
+def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None,
+                        reward_range: tuple[float, float] | None) -> dict:
+    """Mean, std, shares near each end of the reward's range ``(low, high)``, and the Pearson
+    correlation with the true target reward (stored in ``B^TL`` for evaluation only; it never
+    trains anything).
 
-    ``reward_max=None`` (a reward without that range, e.g. the true reward of ``oracle_sac``):
-    no saturation shares. The correlation is ``None`` when either reward is constant (it is
-    undefined there).
+    An end at ``0`` is where the reward is linear in the discriminator's probability
+    (``-log(1 - p) ~ p``): a reward within :data:`REWARD_NEAR_ZERO` of it is near it
+    (``reward/frac_near_zero``). An end at ``+-ln(1/eps)`` is logarithmic: a reward past
+    :data:`REWARD_NEAR_MAX_SHARE` of it is near it (``reward/frac_near_max`` above,
+    ``reward/frac_near_min`` below, e.g. a signed GAIL reward whose discriminator rates every
+    row ``D < eps**0.5``). DIFF-IL's range is ``(0, -ln eps)``.
+
+    ``reward_range=None`` (a reward without a bounded range, e.g. the true reward of
+    ``oracle_sac``): no saturation shares. The correlation is ``None`` when either reward is
+    constant (it is undefined there).
     """
     r = rewards.detach().flatten().double()
     out = {
@@ -85,9 +93,13 @@ def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None
         "reward/max": float(r.max()), "reward/min": float(r.min()),
         "reward/corr_true": None,
     }
-    if reward_max is not None:
-        out["reward/frac_near_zero"] = float((r < REWARD_NEAR_ZERO).double().mean())
-        out["reward/frac_near_max"] = float((r > REWARD_NEAR_MAX_SHARE * reward_max).double().mean())
+    for end in reward_range or ():
+        if end == 0:
+            out["reward/frac_near_zero"] = float((r.abs() < REWARD_NEAR_ZERO).double().mean())
+        elif end > 0:
+            out["reward/frac_near_max"] = float((r > REWARD_NEAR_MAX_SHARE * end).double().mean())
+        else:
+            out["reward/frac_near_min"] = float((r < REWARD_NEAR_MAX_SHARE * end).double().mean())
     if true_rewards is not None:
         t = true_rewards.detach().flatten().double()
         if t.shape != r.shape:
@@ -286,6 +298,8 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
         flags.append(f"reward saturated at 0 ({row['reward/frac_near_zero']:.0%} of B^TL)")
     if row.get("reward/frac_near_max", 0.0) > SATURATED_SHARE:
         flags.append(f"reward saturated at -ln eps ({row['reward/frac_near_max']:.0%} of B^TL)")
+    if row.get("reward/frac_near_min", 0.0) > SATURATED_SHARE:
+        flags.append(f"reward saturated at ln eps ({row['reward/frac_near_min']:.0%} of B^TL)")
     if row.get("reward/std") is not None and row["reward/std"] < 1e-6:
         flags.append("reward constant")
     gap = row.get("labels/max_mode_gap")

@@ -272,7 +272,7 @@ class ImitationTrainer:
         td = self.model_batch(self.diag_replay) if self.diag_replay is not None else None
         row = self.learner.diagnostics(td, self.epoch + 1)
         true = self.buffers["target_learner"].data["reward"]
-        row.update(reward_distribution(rewards, true, self.learner.reward_max))
+        row.update(reward_distribution(rewards, true, self.learner.reward_range))
         row.update(self._exploitation(rewards, true))
         return row
 

@@ -45,7 +45,8 @@ class ImitationLearner:
             ``source_random``, ``target_random``): only those are loaded or built.
         batch_keys: the keys of the model batches (:meth:`model_step`); empty: the method
             takes no model steps and the trainer samples nothing for it.
-        reward_max: the top of the reward's range (for the "saturated" health flag), or ``None``.
+        reward_range: the bounds ``(low, high)`` of a bounded learned reward (for the "saturated"
+            health flags), or ``None``.
         reward: the method's per-row reward ``Transform`` (as a replay buffer applies it), or
             ``None`` when its reward is not a function of one row (GWIL's couples whole episodes).
         modules: every network of the method in one module (checkpointed as ``models``).
@@ -53,7 +54,7 @@ class ImitationLearner:
 
     static_buffers: tuple[str, ...] = ("source_expert", "source_random", "target_random")
     batch_keys: tuple[str, ...] = ()
-    reward_max: float | None = None
+    reward_range: tuple[float, float] | None = None
     reward = None
     device = torch.device("cpu")
 

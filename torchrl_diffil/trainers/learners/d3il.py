@@ -137,7 +137,7 @@ class D3ILLearner(ImitationLearner):
         self.cfg = cfg
         self.device = device
         self.reward = d3il_reward_transform(self.loss)
-        self.reward_max = self.loss.reward_max
+        self.reward_range = self.loss.reward_range
         d, lr = cfg.d3il, cfg.scenario.model_lr
         feature_lr = lr if d.feature_lr is None else d.feature_lr
         self._opts = {"feature_model": adam(self.models.feature_model_parameters(), feature_lr),

@@ -33,8 +33,8 @@ Where this follows the DIFF-IL paper's shared setting instead of the original (A
   statistics step on both constraints, one encoder+discriminator step and one dual step, all
   on the same batch (the original draws a fresh batch for each).
 * **Learner**: the shared SAC on true target states (the notebook's learner is SAC on states too).
-* **Health**: the mixed reward is signed, so :attr:`reward_max` is ``None`` (no ``[0, -ln eps]``
-  saturation shares); the model step logs the discriminator's accuracy and mean ``D`` per
+* **Health**: :attr:`reward_range` is the form's bounds (mixed: ``(ln eps, -ln eps)``), so a
+  discriminator that rates every learner row ``D ~ 0`` reads "reward saturated at ln eps"; the model step logs the discriminator's accuracy and mean ``D`` per
   buffer and the MI estimates, :meth:`DeGAILLearner.diagnostics` their held-out values.
 
 Kept from the original: the reward scores the sequence ending at ``o_t+1`` (its sampler stores
@@ -51,7 +51,6 @@ the order only shifts by one step); the BCE is computed on logits.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -187,9 +186,7 @@ class DeGAILLearner(ImitationLearner):
         self.device = device
         self.models = self.loss.models
         self.reward = SequenceReward.from_loss(self.loss)
-        # the reward's range is [0, -ln eps] only for the positive form; the mixed form is signed,
-        # where the health flags' "near 0" share would misread every negative reward as saturated
-        self.reward_max = -math.log(cfg.degail.stability_constant) if cfg.degail.reward == "positive" else None
+        self.reward_range = self.loss.reward_range
         c = cfg.degail
         self._opts = {"discriminator": adam(self.models.discriminator_parameters(), cfg.scenario.model_lr),
                       "statistics": adam(self.models.statistics_parameters(), c.statistics_lr)}

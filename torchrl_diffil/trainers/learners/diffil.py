@@ -52,7 +52,7 @@ class DIFFILLearner(ImitationLearner):
         super().__init__(self.models.to(device), autocast=autocast)
         self.cfg = cfg
         self.device = device
-        self.reward_max = -float(torch.log(torch.tensor(self.reward.eps, dtype=torch.float64)))
+        self.reward_range = (0.0, -float(torch.log(torch.tensor(self.reward.eps, dtype=torch.float64))))
         lr = cfg.scenario.model_lr
         self._opts = {"critic": adam(self.models.critic_parameters(), lr),
                       "generator": adam(self.models.generator_parameters(), lr),

@@ -93,7 +93,7 @@ class GWILLearner(ImitationLearner):
 
     static_buffers = ("source_expert",)
     batch_keys = ()
-    reward_max = None
+    reward_range = None
 
     def __init__(self, cfg, image_size: int | None = None, device=None, autocast=None, buffers=None):
         super().__init__(autocast=autocast)

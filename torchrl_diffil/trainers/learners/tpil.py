@@ -91,7 +91,7 @@ class TPILLearner(ImitationLearner):
         super().__init__(self.models.to(device), autocast=autocast)
         self.cfg = cfg
         self.device = device
-        self.reward_max = self.loss.reward_max
+        self.reward_range = self.loss.reward_range
         self._opts = {"model": adam(self.models.parameters(), cfg.scenario.model_lr)}
 
     def optimizers(self):
