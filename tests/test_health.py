@@ -96,6 +96,14 @@ def test_reward_exploitation_on_known_rewards():
     # both rewards about 0 (a saturated reward, flagged as such): not "exploited"
     tiny = reward_exploitation(2e-4 * ones, 0.0 * ones, 5e-5 * ones, 0.8 * ones, true_random=0.0)
     assert health_flags({**_healthy_row(), **tiny}, []) == []
+    # a signed reward at its floor ln eps for both (DeGAIL cs-to-pend, epoch 49: -16.08 vs -16.12):
+    # saturation, not exploitation
+    floor = reward_exploitation(-16.08 * ones, 0.0 * ones, -16.12 * ones, 0.8 * ones, true_random=0.0)
+    flags = health_flags({**_healthy_row(), **floor, "reward/frac_near_min": 0.97}, [])
+    assert [f.split(" (")[0] for f in flags] == ["reward saturated at ln eps"]
+    # the same gap off the floor is exploitation
+    off = health_flags({**_healthy_row(), **floor, "reward/frac_near_min": 0.5}, [])
+    assert [f.split(" (")[0] for f in off] == ["reward exploited"]
     # an expert no better than random gives no scale: no progress, no flag
     flat = reward_exploitation(ones, ones, 0.5 * ones, ones, true_random=1.0)
     assert flat["reward/true_progress"] is None and health_flags({**_healthy_row(), **flat}, []) == []

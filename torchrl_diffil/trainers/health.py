@@ -307,9 +307,11 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
         flags.append(f"label modes disagree (gap {gap:.2f})")
     learner, expert, progress = (row.get(f"reward/{k}") for k in
                                  ("learner_per_step", "expert_per_step", "true_progress"))
-    # above the expert by more than the "near 0" level: two rewards both ~0 are saturation, flagged above
+    # above the expert by more than the "near 0" level: two rewards both ~0 are saturation, flagged
+    # above, and so is a learner at a signed reward's floor (ln eps), where differences are noise
+    at_floor = row.get("reward/frac_near_min", 0.0) > SATURATED_SHARE
     if None not in (learner, expert, progress) and learner > expert + REWARD_NEAR_ZERO \
-            and progress < EXPLOIT_PROGRESS:
+            and progress < EXPLOIT_PROGRESS and not at_floor:
         flags.append(f"reward exploited (learner {learner:.3g}/step vs target expert {expert:.3g}, "
                      f"at {progress:.0%} of the expert's true reward)")
     paid_random = row.get("reward/random_per_step")
