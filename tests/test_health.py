@@ -44,12 +44,13 @@ def test_reward_distribution_shares_and_correlation():
 def test_signed_reward_saturation_is_measured_at_both_logarithmic_ends():
     # a GAIL "mixed" reward log D - log(1 - D) in (ln eps, -ln eps): D ~ 0, 0.5, 0.5, ~1
     top = -math.log(1e-7)
-    r = torch.tensor([-top, 0.0, 0.0004, 0.9 * top])
+    r = torch.tensor([-top, -0.5 * top, 0.0004, 0.9 * top])
     stats = reward_distribution(r, None, (-top, top))
+    # the floor is where eps flattens the reward (D < 10 eps): half of it (D ~ eps**0.5) still ranks rows
     assert stats["reward/frac_near_min"] == 0.25 and stats["reward/frac_near_max"] == 0.25
     assert "reward/frac_near_zero" not in stats  # 0 is the middle of this range, not an end
     # GAIL's "negative" log(D + eps) in (ln eps, 0): its top end is linear, so "near" is within 1e-3
-    neg = reward_distribution(torch.tensor([-top, -0.0005, -0.5]), None, (-top, 0.0))
+    neg = reward_distribution(torch.tensor([-top + 1.0, -0.0005, -0.5 * top]), None, (-top, 0.0))
     assert neg["reward/frac_near_min"] == pytest.approx(1 / 3) and neg["reward/frac_near_zero"] == pytest.approx(1 / 3)
 
 

@@ -33,6 +33,7 @@ __all__ = [
     "is_failure",
     "FAILURES",
     "REWARD_NEAR_ZERO",
+    "REWARD_FLOOR_NATS",
     "MODE_GAP_LIMIT",
     "GP_LIMIT",
     "SATURATED_SHARE",
@@ -42,6 +43,10 @@ __all__ = [
 REWARD_NEAR_ZERO = 1e-3
 #: a reward past this share of a logarithmic end of its range (``-ln eps``) is "near" it (label product within ~eps**0.5 of 1)
 REWARD_NEAR_MAX_SHARE = 0.5
+#: a signed reward within this many nats of its floor ``ln eps`` is "near ln eps" (``D`` below 10 eps,
+#: where eps itself flattens the reward's differences; half the floor still ranks rows: DeGAIL
+#: pend-to-cs rewarded -9.4 +- 0.6, r=0.5-0.8 with the true reward, while it learned)
+REWARD_FLOOR_NATS = math.log(10.0)
 #: share of B^TL rows near one end that makes the reward "saturated"
 SATURATED_SHARE = 0.9
 #: largest |mean label (eval mode) - mean label (train mode)| of any net and buffer that is healthy
@@ -78,10 +83,10 @@ def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None
 
     An end at ``0`` is where the reward is linear in the discriminator's probability
     (``-log(1 - p) ~ p``): a reward within :data:`REWARD_NEAR_ZERO` of it is near it
-    (``reward/frac_near_zero``). An end at ``+-ln(1/eps)`` is logarithmic: a reward past
-    :data:`REWARD_NEAR_MAX_SHARE` of it is near it (``reward/frac_near_max`` above,
-    ``reward/frac_near_min`` below, e.g. a signed GAIL reward whose discriminator rates every
-    row ``D < eps**0.5``). DIFF-IL's range is ``(0, -ln eps)``.
+    (``reward/frac_near_zero``). A top at ``-ln eps`` (DIFF-IL's range is ``(0, -ln eps)``): a
+    reward past :data:`REWARD_NEAR_MAX_SHARE` of it (``reward/frac_near_max``). A floor at
+    ``ln eps`` (a signed GAIL reward ``log D - log(1 - D)``): a reward within
+    :data:`REWARD_FLOOR_NATS` of it (``reward/frac_near_min``: ``D`` below ~10 eps for the row).
 
     ``reward_range=None`` (a reward without a bounded range, e.g. the true reward of
     ``oracle_sac``): no saturation shares. The correlation is ``None`` when either reward is
@@ -99,7 +104,7 @@ def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None
         elif end > 0:
             out["reward/frac_near_max"] = float((r > REWARD_NEAR_MAX_SHARE * end).double().mean())
         else:
-            out["reward/frac_near_min"] = float((r < REWARD_NEAR_MAX_SHARE * end).double().mean())
+            out["reward/frac_near_min"] = float((r < end + REWARD_FLOOR_NATS).double().mean())
     if true_rewards is not None:
         t = true_rewards.detach().flatten().double()
         if t.shape != r.shape:
