@@ -41,7 +41,7 @@ __all__ = [
 
 #: a reward below this is "near 0" (label product F_s·F_f below ~1e-3)
 REWARD_NEAR_ZERO = 1e-3
-#: a reward past this share of a logarithmic end of its range (``-ln eps``) is "near" it (label product within ~eps**0.5 of 1)
+#: a reward above this share of the top of its range (``-ln eps``) is "near -ln eps" (label product within ~eps**0.5 of 1)
 REWARD_NEAR_MAX_SHARE = 0.5
 #: a signed reward within this many nats of its floor ``ln eps`` is "near ln eps" (``D`` below 10 eps,
 #: where eps itself flattens the reward's differences; half the floor still ranks rows: DeGAIL

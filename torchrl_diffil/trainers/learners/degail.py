@@ -34,8 +34,8 @@ Where this follows the DIFF-IL paper's shared setting instead of the original (A
   on the same batch (the original draws a fresh batch for each).
 * **Learner**: the shared SAC on true target states (the notebook's learner is SAC on states too).
 * **Health**: :attr:`reward_range` is the form's bounds (mixed: ``(ln eps, -ln eps)``), so a
-  discriminator that rates every learner row ``D ~ 0`` reads "reward saturated at ln eps"; the model step logs the discriminator's accuracy and mean ``D`` per
-  buffer and the MI estimates, :meth:`DeGAILLearner.diagnostics` their held-out values.
+  discriminator that rates every learner row ``D ~ 0`` reads "reward saturated at ln eps"; the
+  model step logs the discriminator's accuracy and mean ``D`` per buffer and the MI estimates, :meth:`DeGAILLearner.diagnostics` their held-out values.
 
 Kept from the original: the reward scores the sequence ending at ``o_t+1`` (its sampler stores
 the frames observed after each action), on the encoder's means.
