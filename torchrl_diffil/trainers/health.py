@@ -303,7 +303,8 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
         flags.append(f"reward saturated at 0 ({row['reward/frac_near_zero']:.0%} of B^TL)")
     if row.get("reward/frac_near_max", 0.0) > SATURATED_SHARE:
         flags.append(f"reward saturated at -ln eps ({row['reward/frac_near_max']:.0%} of B^TL)")
-    if row.get("reward/frac_near_min", 0.0) > SATURATED_SHARE:
+    at_floor = row.get("reward/frac_near_min", 0.0) > SATURATED_SHARE
+    if at_floor:
         flags.append(f"reward saturated at ln eps ({row['reward/frac_near_min']:.0%} of B^TL)")
     if row.get("reward/std") is not None and row["reward/std"] < 1e-6:
         flags.append("reward constant")
@@ -314,7 +315,6 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
                                  ("learner_per_step", "expert_per_step", "true_progress"))
     # above the expert by more than the "near 0" level: two rewards both ~0 are saturation, flagged
     # above, and so is a learner at a signed reward's floor (ln eps), where differences are noise
-    at_floor = row.get("reward/frac_near_min", 0.0) > SATURATED_SHARE
     if None not in (learner, expert, progress) and learner > expert + REWARD_NEAR_ZERO \
             and progress < EXPLOIT_PROGRESS and not at_floor:
         flags.append(f"reward exploited (learner {learner:.3g}/step vs target expert {expert:.3g}, "
