@@ -507,3 +507,49 @@ def test_critic_rows_choose_the_buffers_the_critics_compare(models):
     assert estimates["domains"] != estimates["random"]
     with pytest.raises(ValueError, match="critic_rows"):
         DIFFILLoss(models, critic_rows="expert")
+
+
+#: DIFF-IL's fp32 losses on the fixed batch of the test below, computed with the code before
+#: the epoch-cost work (commit 9a8cd20: one CNN call per batch): a change of the kernels' order
+#: (chunks, fusion) must leave them within float rounding
+_PINNED_LOSSES = {
+    "loss_critic@0": 48484.26953125, "loss_generator@0": -0.005086930468678474,
+    "loss_reconstruction@0": 5498.3447265625, "loss_consistency@0": 0.0008533442160114646,
+    "loss_label_seq@0": 6.915340900421143, "loss_label_frame@0": 6.856066703796387,
+    "loss_critic@1": 43996.4765625, "loss_generator@1": -0.007324747275561094,
+    "loss_reconstruction@1": 5498.3720703125, "loss_consistency@1": 0.000874712597578764,
+    "loss_label_seq@1": 6.251276016235352, "loss_label_frame@1": 6.863338470458984,
+}
+
+
+def test_fp32_losses_of_a_fixed_batch_are_pinned():
+    """pend-to-cs weights, 64 rows per buffer (1,024 frames: several CPU chunks), seeded
+    models and batch; the losses before and after one Adam step of the encoder side."""
+    from torchrl_diffil.objectives import BUFFER_NAMES, DIFFILLoss
+
+    torch.manual_seed(0)
+    models = make_diffil_models(32, channels_last=True)
+    loss = DIFFILLoss(models, lambda_disc=50.0, lambda_gen=0.5, lambda_recon=0.5, reconstruction_scale=65536.0,
+                      lambda_fcon=1.0, lambda_gp=10.0, alpha=0.5, lambda_label_seq_source=10.0,
+                      lambda_label_seq_target=1e-3, lambda_label_frame=10.0, gp_scaled_by_disc=True)
+    g = torch.Generator().manual_seed(1)
+    n = 64
+    batch = TensorDict({name: TensorDict(
+        pixels_seq=torch.randint(0, 256, (n, 4, 3, 32, 32), dtype=torch.uint8, generator=g),
+        step_count=torch.randint(0, 1000, (n, 1), generator=g), episode_length=torch.full((n, 1), 1000),
+        batch_size=[n]) for name in BUFFER_NAMES}, batch_size=[])
+    opt = torch.optim.Adam(models.generator_parameters(), 1e-3)
+    got = {}
+    for step in range(2):
+        torch.manual_seed(2)
+        crit = loss.critic_loss(batch)
+        gen = loss.generator_loss(batch)
+        for k, v in list(crit.items()) + list(gen.items()):
+            if k.startswith("loss_"):
+                got[f"{k}@{step}"] = float(v.detach())
+        opt.zero_grad()
+        sum(v for k, v in gen.items() if k.startswith("loss_") and k != "loss_label_frame").backward()
+        opt.step()
+    assert got.keys() == _PINNED_LOSSES.keys()
+    for k, ref in _PINNED_LOSSES.items():
+        assert got[k] == pytest.approx(ref, rel=1e-4, abs=1e-5), k

@@ -177,3 +177,31 @@ def test_the_critics_and_label_nets_batchnorm_settings_follow_the_config():
         bns = [m for h in heads for m in getattr(models, h).modules() if isinstance(m, torch.nn.BatchNorm1d)]
         assert len(bns) == 4 and all(bn.eps == eps and bn.momentum == momentum for bn in bns)
         assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in models.encoder.modules())
+
+
+@pytest.mark.parametrize("size", [32, 64])
+def test_chunked_cpu_calls_match_one_call(size):
+    """The cache-sized chunks of the encoder and decoders (modules.networks.CPU_CHUNK_PIXELS)
+    give the values and gradients of one call on the whole batch, to float rounding."""
+    torch.manual_seed(0)
+    whole = make_diffil_models(size, channels_last=True)
+    for m in (whole.encoder, whole.decoder_source):
+        m.chunk_pixels = None
+    chunked = make_diffil_models(size, channels_last=True)
+    chunked.load_state_dict(whole.state_dict())
+    assert chunked.encoder.chunk_pixels > 0
+    chunked.encoder.chunk_pixels = 8 * size**2  # the 40 frames below in 5 chunks, the 10 decoded in 4
+    chunked.decoder_source.chunk_pixels = 3 * size**2
+    x = _pixels(10, 4, 3, size, size)
+    grads = []
+    for models in (whole, chunked):
+        z = models.encoder(x)
+        images = models.decoder_source(z[:, -1])
+        (z.square().sum() + images.square().sum()).backward()
+        grads.append([p.grad for p in (*models.encoder.parameters(), *models.decoder_source.parameters())])
+        if models is whole:
+            ref_z, ref_images = z.detach(), images.detach()
+    torch.testing.assert_close(z, ref_z, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(images, ref_images, rtol=1e-5, atol=1e-6)
+    for a, b in zip(*grads):
+        torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5)

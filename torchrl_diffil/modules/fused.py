@@ -23,12 +23,13 @@ oneDNN, ``TORCHRL_DIFFIL_FUSED_CONV=0``) runs the plain modules.
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 
 import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
-__all__ = ["conv_leaky_relu", "cpu_bf16_supported", "fused_conv_available"]
+__all__ = ["conv_leaky_relu", "cpu_bf16_supported", "fused_conv_available", "unfused_convolutions"]
 
 
 def _op_exists() -> bool:
@@ -52,9 +53,23 @@ _AVAILABLE = _op_exists()
 _DTYPES = (torch.float32, torch.bfloat16) if _AVAILABLE and cpu_bf16_supported() else (torch.float32,)
 
 
+_SUSPENDED = [False]
+
+
 def fused_conv_available() -> bool:
     """Whether :func:`conv_leaky_relu` takes the fused oneDNN path on CPU in this process."""
-    return _AVAILABLE and os.environ.get("TORCHRL_DIFFIL_FUSED_CONV", "1") != "0"
+    return _AVAILABLE and not _SUSPENDED[0] and os.environ.get("TORCHRL_DIFFIL_FUSED_CONV", "1") != "0"
+
+
+@contextmanager
+def unfused_convolutions():
+    """Within the block :func:`conv_leaky_relu` runs the plain modules: the same arithmetic in
+    ops torch's ``FlopCounterMode`` counts (it does not know the fused oneDNN op)."""
+    before, _SUSPENDED[0] = _SUSPENDED[0], True
+    try:
+        yield
+    finally:
+        _SUSPENDED[0] = before
 
 
 def _fused_forward(x, weight, bias, conv: nn.Conv2d, slope: float) -> torch.Tensor:

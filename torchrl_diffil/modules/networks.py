@@ -70,6 +70,22 @@ def _to_memory_format(x: torch.Tensor, channels_last: bool) -> torch.Tensor:
     return x.contiguous(memory_format=torch.channels_last) if channels_last else x
 
 
+#: pixels per frame chunk a CPU CNN call works on (128 frames at 32 px, 32 at 64 px): a chunk's
+#: activations stay in the CPU's cache between layers and between a layer's forward and
+#: backward, 1.4-1.7x faster than one call on the whole batch (docs/measurements.md)
+CPU_CHUNK_PIXELS = 2**17
+
+
+def map_frame_chunks(fn, x: torch.Tensor, image_size: int, chunk_pixels: int | None) -> torch.Tensor:
+    """``fn(x)`` computed on chunks of ``x``'s rows of ``chunk_pixels // image_size**2`` frames
+    and concatenated: the same values (each row is computed alone; a weight gradient sums the
+    chunks' parts, float rounding aside). One call on CUDA or with ``chunk_pixels`` falsy."""
+    n = max(1, chunk_pixels // (image_size * image_size)) if chunk_pixels else x.shape[0]
+    if x.shape[0] <= n or x.device.type != "cpu":
+        return fn(x)
+    return torch.cat([fn(c) for c in x.split(n)])
+
+
 def _init_conv_weights(module: nn.Module) -> None:
     """Xavier (Glorot) uniform weights and zero biases on every (transposed) conv and linear layer.
 
@@ -109,6 +125,9 @@ class Encoder(nn.Module):
             (faster on CPU, docs/measurements.md). Defaults to ``False``.
         negative_slope (float, optional): LeakyReLU slope. The paper does not give it; defaults
             to PyTorch's ``0.01``.
+        chunk_pixels (int, optional): on CPU, frames are encoded in chunks of this many pixels
+            (:func:`map_frame_chunks`; same values, faster). ``None`` or ``0``: one call.
+            Defaults to :data:`CPU_CHUNK_PIXELS`.
 
     Inputs are ``uint8`` images ``[..., 3, H, W]`` with any number of leading batch dimensions
     (e.g. ``[B, 4, 3, H, W]`` for frame sequences gives ``[B, 4, feature_dim]``). They are
@@ -128,11 +147,13 @@ class Encoder(nn.Module):
         *,
         channels_last: bool = False,
         negative_slope: float = 0.01,
+        chunk_pixels: int | None = CPU_CHUNK_PIXELS,
     ) -> None:
         super().__init__()
         self.image_size = _check_image_size(image_size)
         self.feature_dim = feature_dim
         self.channels_last = channels_last
+        self.chunk_pixels = chunk_pixels
         layers: list[nn.Module] = []
         in_ch = 3
         for out_ch, stride in zip(_CONV_CHANNELS, _CONV_STRIDES):
@@ -184,13 +205,17 @@ class Encoder(nn.Module):
             )
         self._check_shape(images)
         batch_shape = images.shape[:-3]
-        return self._encode(_to_memory_format(images.reshape(-1, *self.image_shape), self.channels_last), batch_shape)
 
-    def _encode(self, h: torch.Tensor, batch_shape: torch.Size) -> torch.Tensor:
+        def encode(h):
+            return self._encode(_to_memory_format(h, self.channels_last))
+        features = map_frame_chunks(encode, images.reshape(-1, *self.image_shape), self.image_size, self.chunk_pixels)
+        return features.reshape(*batch_shape, self.feature_dim)
+
+    def _encode(self, h: torch.Tensor) -> torch.Tensor:
+        """Float frames ``[N, 3, H, W]`` -> features ``[N, D]``."""
         for conv, act in zip(self.convs[0::2], self.convs[1::2]):
             h = conv_leaky_relu(h, conv, act)  # = act(conv(h)), one fused oneDNN call on CPU
-        h = h.flatten(1)
-        return self.fc(h).reshape(*batch_shape, self.feature_dim)
+        return self.fc(h.flatten(1))
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         """Encodes ``uint8`` images ``[..., 3, H, W]`` into features ``[..., feature_dim]``."""
@@ -199,8 +224,10 @@ class Encoder(nn.Module):
         # the memory-layout change on the uint8 frames (4x fewer bytes than on floats), then the
         # scaling: the same values as preprocess -> channels_last (bit for bit), faster
         # (docs/measurements.md)
-        frames = _to_memory_format(pixels.reshape(-1, *self.image_shape), self.channels_last)
-        return self._encode(self.preprocess(frames), batch_shape)
+        def encode(frames):
+            return self._encode(self.preprocess(_to_memory_format(frames, self.channels_last)))
+        features = map_frame_chunks(encode, pixels.reshape(-1, *self.image_shape), self.image_size, self.chunk_pixels)
+        return features.reshape(*batch_shape, self.feature_dim)
 
 
 class Decoder(nn.Module):
@@ -217,6 +244,7 @@ class Decoder(nn.Module):
         feature_dim (int, optional): size of the input feature. Defaults to ``32``.
         channels_last (bool, optional): ``channels_last`` memory format. Defaults to ``False``.
         negative_slope (float, optional): LeakyReLU slope. Defaults to ``0.01``.
+        chunk_pixels (int, optional): as :class:`Encoder`'s (CPU chunks of the output frames).
 
     Examples:
         >>> dec = Decoder(48)
@@ -231,11 +259,13 @@ class Decoder(nn.Module):
         *,
         channels_last: bool = False,
         negative_slope: float = 0.01,
+        chunk_pixels: int | None = CPU_CHUNK_PIXELS,
     ) -> None:
         super().__init__()
         self.image_size = _check_image_size(image_size)
         self.feature_dim = feature_dim
         self.channels_last = channels_last
+        self.chunk_pixels = chunk_pixels
         side = image_size // _DOWNSAMPLING
         in_ch = _CONV_CHANNELS[-1]
         self._map_shape = (in_ch, side, side)
@@ -263,8 +293,10 @@ class Decoder(nn.Module):
                 f"got shape {list(features.shape)}."
             )
         batch_shape = features.shape[:-1]
-        h = self.fc(features.reshape(-1, self.feature_dim)).reshape(-1, *self._map_shape)
-        out = self.deconvs(_to_memory_format(h, self.channels_last))
+
+        def decode(z):
+            return self.deconvs(_to_memory_format(self.fc(z).reshape(-1, *self._map_shape), self.channels_last))
+        out = map_frame_chunks(decode, features.reshape(-1, self.feature_dim), self.image_size, self.chunk_pixels)
         return out.reshape(*batch_shape, 3, self.image_size, self.image_size)
 
 

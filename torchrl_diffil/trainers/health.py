@@ -161,7 +161,7 @@ def _preserved_buffers(module: nn.Module) -> Iterator[None]:
 
 
 @torch.no_grad()
-def label_means_by_mode(loss, tensordict) -> dict:
+def label_means_by_mode(loss, tensordict, features=None) -> dict:
     """Mean ``F_s`` (and ``F_f``) per buffer in both BatchNorm modes, and their largest gap.
 
     ``eval``: running statistics, the mode :class:`~torchrl_diffil.transforms.DIFFILReward`
@@ -172,12 +172,14 @@ def label_means_by_mode(loss, tensordict) -> dict:
     Args:
         loss: a :class:`~torchrl_diffil.objectives.DIFFILLoss`.
         tensordict: one model batch (a sub-tensordict per buffer, as the loss takes).
+        features: ``loss.encode(tensordict)`` if already computed (one encoder pass serves
+            every diagnostic of the batch).
     """
     models = loss.models
     out: dict[str, float] = {}
     with _preserved_buffers(models):
         models.eval()  # the encoder has no BatchNorm: its features do not depend on the mode
-        feats = loss.encode(tensordict)
+        feats = loss.encode(tensordict) if features is None else features
         nets = [("seq", models.label_seq, feats.seq)]
         if loss.use_frame_label:
             nets.append(("frame", models.label_frame, feats.frame))
@@ -200,7 +202,7 @@ def label_means_by_mode(loss, tensordict) -> dict:
 
 
 @torch.no_grad()
-def feature_scale(loss, tensordict) -> dict:
+def feature_scale(loss, tensordict, features=None) -> dict:
     """Spread of the encoder's features and the gap between the domains' means, per feature kind.
 
     ``features/<kind>_std``: mean over dimensions of the batch standard deviation of the four
@@ -211,11 +213,14 @@ def feature_scale(loss, tensordict) -> dict:
     normalises with), the one the BatchNorm eps could matter for (torch 1e-5, Keras 1e-3). A spread that shrinks
     while the gap holds makes the BatchNorm'd critics steeper in the raw features, which is one
     reading of a gradient penalty that creeps up before a critic diverges (docs/stability.md).
+    ``features``: ``loss.encode(tensordict)`` if already computed.
     """
     models = loss.models
-    with _preserved_buffers(models):
-        models.eval()  # the encoder has no BatchNorm: its features do not depend on the mode
-        feats = loss.encode(tensordict)
+    feats = features
+    if feats is None:
+        with _preserved_buffers(models):
+            models.eval()  # the encoder has no BatchNorm: its features do not depend on the mode
+            feats = loss.encode(tensordict)
     out = {}
     names = list(BUFFER_NAMES)
     for kind, z in (("frame", feats.frame.float()), ("seq", feats.seq.float())):

@@ -49,6 +49,7 @@ from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
 from ..objectives import BUFFER_NAMES
 from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
 from .config import DIFFILRunConfig
+from .flops import model_step_flops
 from .health import health_flags, health_summary, is_failure, reward_distribution, reward_exploitation
 from .learners import ImitationLearner, learner_class
 
@@ -190,6 +191,7 @@ class ImitationTrainer:
         self.wall = 0.0
         self.final_eval: dict | None = None
         self._collector = None
+        self._model_phase_flops: float | None = None
 
     # ------------------------------------------------------------------------------ B^TL
     def fill_initial_target_learner(self) -> None:
@@ -226,6 +228,23 @@ class ImitationTrainer:
         n = self.cfg.scenario.model_batch_size
         replay = self.model_replay if replay is None else replay
         return TensorDict({name: replay[name].sample(n).to(self.device) for name in BUFFER_NAMES}, batch_size=[])
+
+    def model_phase_flops(self) -> float:
+        """FLOPs of one epoch's model phase (:func:`~torchrl_diffil.trainers.flops.model_step_flops`
+        over one cycle of the model-step schedule, times ``model_train_num``), counted once per
+        process on the first rows of each buffer; 0 for a method without model steps."""
+        if self._model_phase_flops is None:
+            self._model_phase_flops = 0.0
+            if self.learner.batch_keys and all(len(self.buffers[name]) for name in BUFFER_NAMES):
+                n = self.cfg.scenario.model_batch_size
+                idx = torch.arange(n)
+                batch = TensorDict({name: self.buffers[name].gather(idx % len(self.buffers[name]),
+                                                                    keys=self.learner.batch_keys).to(self.device)
+                                    for name in BUFFER_NAMES}, batch_size=[])
+                cycle = self.cfg.critic_steps_per_generator_step
+                self._model_phase_flops = (model_step_flops(self.learner, batch, cycle)
+                                           * self.cfg.scenario.model_train_num)
+        return self._model_phase_flops
 
     def _check_finite(self, losses: TensorDict, where: str) -> bool:
         bad = [k for k, v in losses.items() if k.startswith("loss_") and not torch.isfinite(v).all()]
@@ -342,8 +361,9 @@ class ImitationTrainer:
 
         Returns the epoch's metrics row: losses and diagnostics, evaluation when due, the
         health flags and verdict, and the wall time of each phase (``time/<phase>_s`` for
-        model, relabel, health, rl, collect, eval; ``time/epoch_s`` their sum) and the
-        process's peak memory so far (``memory/peak_rss_mib``).
+        model, relabel, health, rl, collect, eval; ``time/epoch_s`` their sum), the model
+        phase's FLOPs and achieved rate (``perf/model_gflop``, ``perf/model_gflops_per_s``) and
+        the process's peak memory so far (``memory/peak_rss_mib``).
         """
         cfg = self.cfg
         times: dict[str, float] = {}
@@ -376,6 +396,10 @@ class ImitationTrainer:
         row["health/verdict"] = "; ".join(flags) if flags else "healthy"
         row.update({f"time/{name}_s": t for name, t in times.items()})
         row["time/epoch_s"] = sum(times.values())
+        gflop = self.model_phase_flops() / 1e9
+        if gflop:  # how close the model phase ran to the machine (docs/measurements.md)
+            row["perf/model_gflop"] = gflop
+            row["perf/model_gflops_per_s"] = gflop / times["model"]
         row["memory/peak_rss_mib"] = peak_rss_mib()
         return row
 

@@ -104,8 +104,10 @@ class DIFFILLearner(ImitationLearner):
         """Label means in both BatchNorm modes, the features' spread; every ``health_grad_every``
         epochs (and at the first) the gradient each loss term sends into the encoder."""
         with self.autocast():
-            row = label_means_by_mode(self.loss, batch)
-            row.update(feature_scale(self.loss, batch))
+            with torch.no_grad():
+                feats = self.loss.encode(batch)  # the encoder has no BatchNorm: one pass serves both
+            row = label_means_by_mode(self.loss, batch, features=feats)
+            row.update(feature_scale(self.loss, batch, features=feats))
             k = self.cfg.health_grad_every
             if k and (epoch == 1 or epoch % k == 0):
                 row.update(encoder_gradient_norms(self.loss, batch))
