@@ -39,8 +39,9 @@ def eps_effect(var):
 def main(argv=None) -> dict:
     import torch
 
+    from torchrl_diffil.trainers import imitation as il
+    from torchrl_diffil.trainers.common import safe_load
     from torchrl_diffil.trainers.config import config_from_dict
-    from torchrl_diffil.trainers.imitation import ImitationTrainer
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir")
@@ -52,18 +53,24 @@ def main(argv=None) -> dict:
     metrics = json.loads((run / "metrics.json").read_text())
     cfg = config_from_dict(metrics["config"])
     cfg.progress = False
-    trainer = ImitationTrainer(cfg, run)
-    trainer.load_checkpoint(run / "checkpoint.pt")
-    if trainer.learner.batch_keys is None or not hasattr(trainer.learner.loss, "encode"):
+    buffers = il.make_buffers(cfg)
+    learner = il.make_learner(cfg, buffers, torch.device("cpu"))
+    ck = safe_load(run / "checkpoint.pt", map_location="cpu")
+    learner.load_state_dict(ck)
+    buffers["target_learner"].load_state_dict(ck["target_learner"])
+    views = il.make_replay_buffers(cfg, buffers, learner.batch_keys).diagnostics
+    if views and "diag_generator" in ck:  # the run's own diagnostic stream, where it stopped
+        next(iter(views.values())).sampler.generator.set_state(ck["diag_generator"])
+    if not learner.batch_keys or not hasattr(learner.loss, "encode"):
         raise SystemExit(f"{run}: method {cfg.method!r} has no BatchNorm'd feature nets to check")
     out = {"run": str(run.relative_to(ROOT) if run.is_relative_to(ROOT) else run),
            "epoch": int(metrics["epochs_done"]), "batches": a.batches,
            "rows_per_batch": 4 * cfg.scenario.model_batch_size}
     feats = {"frame": [], "seq": []}
     with torch.no_grad():
-        trainer.learner.loss.models.eval()  # the encoder has no BatchNorm: the mode does not change its features
+        learner.loss.models.eval()  # the encoder has no BatchNorm: the mode does not change its features
         for _ in range(a.batches):
-            f = trainer.learner.loss.encode(trainer.model_batch(trainer.diag_replay))
+            f = learner.loss.encode(il.model_batch(views, cfg.scenario.model_batch_size, torch.device("cpu")))
             feats["frame"].append(f.frame.float().var(dim=0, unbiased=False))
             feats["seq"].append(f.seq.float().var(dim=0, unbiased=False))
     for kind, vs in feats.items():

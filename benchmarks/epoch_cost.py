@@ -6,9 +6,9 @@
 Each measurement runs ``recipes/diffil.py`` itself (the recipe's defaults at ``budget=paper``:
 health diagnostics, evaluation, relabelling, CSV logging and the per-epoch checkpoint), one
 thread for the model phase and one for SAC, for ``--epochs`` epochs, and reads the trainer's own
-per-phase timers from its ``metrics.json``. The baseline is the same recipe from a git worktree
-of ``--baseline`` (same virtualenv, same datasets), so the speed-up is a ratio on one machine
-state. Modes: ``alone`` (one process on an otherwise idle machine) and ``beside`` (two
+per-phase timers from its ``metrics.json``. Both code states run from git worktrees of their
+commits (``--baseline``, ``--new``: the checkout can change while the benchmark runs), with the
+same virtualenv and datasets, so the speed-up is a ratio on one machine state. Modes: ``alone`` (one process on an otherwise idle machine) and ``beside`` (two
 identical processes at once, as two runs share this 2-core machine). The measurements of one
 setting alternate between the two code states (baseline beside, new beside, baseline alone, new
 alone) so slow drift of the machine hits both.
@@ -47,7 +47,7 @@ FINAL_EVAL_EVERY, HEALTH_GRAD_EVERY = 10, 5
 
 def worktree(commit: str, where: Path) -> Path:
     """A detached git worktree of ``commit`` (made once, reused)."""
-    path = where / f"baseline-{commit[:12]}"
+    path = where / f"tree-{commit[:12]}"
     if not path.exists():
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(path), commit], check=True,
                        stdout=subprocess.DEVNULL)
@@ -154,6 +154,7 @@ def table(res: dict) -> str:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--baseline", default="9a8cd20", help="the commit to compare with (a git worktree of it is made)")
+    p.add_argument("--new", default="HEAD", help="the commit measured against it (a git worktree too)")
     p.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     p.add_argument("--modes", nargs="+", default=["beside", "alone"], choices=["beside", "alone"])
     p.add_argument("--epochs", type=int, default=3, help="epochs per process (>= 3: the first is a warm-up)")
@@ -176,21 +177,24 @@ def main() -> int:
 
     commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", a.baseline], check=True, capture_output=True,
                             text=True).stdout.strip()
-    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    dirty = bool(subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                                capture_output=True, text=True).stdout.strip())
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", a.new], check=True, capture_output=True,
+                          text=True).stdout.strip()
     a.work.mkdir(parents=True, exist_ok=True)
-    base_tree = worktree(commit, a.work)
+    base_tree, new_tree = worktree(commit, a.work), worktree(head, a.work)
     data_dir = a.data_dir or a.work / "datasets"
-    res = {"machine": machine_info(), "new_commit": head, "new_tree_dirty": dirty, "epochs_per_process": a.epochs,
-           "overrides": a.override,
-           "load_average_1min_before": os.getloadavg()[0], "settings": {}}
+    res = {"machine": machine_info(), "baseline_commit": commit, "new_commit": head, "epochs_per_process": a.epochs,
+           "overrides": a.override, "load_average_1min_before": os.getloadavg()[0], "settings": {}}
+    if a.out.exists():  # settings measured by an earlier invocation with the same commits and CPU are kept
+        old = json.loads(a.out.read_text())
+        if (old.get("baseline_commit"), old.get("new_commit"), old.get("machine", {}).get("cpu")) == \
+                (commit, head, res["machine"]["cpu"]):
+            res["settings"] = {k: v for k, v in old["settings"].items() if k not in a.settings}
     for scenario in a.settings:
         res["settings"][scenario] = {}
         for mode in a.modes:
             n = 2 if mode == "beside" else 1
             base = measure(base_tree, "baseline", scenario, mode, a, a.work, data_dir)
-            new = measure(ROOT, "new", scenario, mode, a, a.work, data_dir)
+            new = measure(new_tree, "new", scenario, mode, a, a.work, data_dir)
             res["settings"][scenario][mode] = summarise(base, new, matmul_gflops(n), commit)
             a.out.parent.mkdir(parents=True, exist_ok=True)
             a.out.write_text(json.dumps(res, indent=2))  # each result as it lands

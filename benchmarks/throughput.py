@@ -1,22 +1,17 @@
-"""Throughput of the DIFF-IL loop on this machine: one run, one table, one JSON.
+"""Throughput of the pieces of the DIFF-IL loop on this machine: one run, one table, one JSON.
 
     .venv/bin/python benchmarks/throughput.py [--quick] [--out benchmarks/results/throughput.json]
 
-Measures, in the same process and run:
+The epoch a run pays, with every phase, is ``benchmarks/epoch_cost.py``'s. This script
+measures, in the same process and run:
 
-1. ``epoch``: wall time of full DIFF-IL epochs at ``pend-to-cs`` paper settings (model batch
-   128 per buffer, 100 model steps with the 5:1 schedule, 1,000 SAC updates, 1,000 env steps,
-   rewards from the current models), fp32 + channels_last and with bf16 autocast, with the
-   per-phase breakdown. B^TL holds 50K transitions as at the paper's settings (so the epoch
-   includes relabelling 50K rows); the static datasets are 5K (the per-epoch work does not
-   depend on their size).
-2. ``env``: rendered target-env steps/s through TorchRL vs a raw persistent-renderer loop.
-3. ``relabel``: relabelling a 50K B^TL from per-frame features encoded once vs re-encoding
+1. ``env``: rendered target-env steps/s through TorchRL vs a raw persistent-renderer loop.
+2. ``relabel``: relabelling a 50K B^TL from per-frame features encoded once vs re-encoding
    each sampled SAC batch's sequences (1,000 batches of 256), and that both give the same
    rewards.
-4. ``sac``: torchrl ``SACLoss`` update vs a minimal plain-PyTorch update of the same networks
+3. ``sac``: torchrl ``SACLoss`` update vs a minimal plain-PyTorch update of the same networks
    and batch.
-5. ``rss``: peak resident memory of a process holding the four 50K pendulum-family buffers.
+4. ``rss``: peak resident memory of a process holding the four 50K pendulum-family buffers.
 """
 from __future__ import annotations
 
@@ -37,37 +32,6 @@ from torchrl_diffil.runtime import machine_info, use_recipe_defaults  # noqa: E4
 use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
 import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
-
-
-def bench_epoch(bf16: bool, epochs: int, data_dir: str | None, dataset_size: int, threads: int) -> dict:
-    from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
-    from torchrl_diffil.data import load_or_build_dataset
-    from torchrl_diffil.trainers.imitation import ImitationTrainer
-    import tempfile
-
-    out = tempfile.mkdtemp(prefix="tp_")
-    cfg = DIFFILRunConfig(
-        scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs", lambda_disc=50, lambda_gen=0.5),
-        # epochs / eval_every far beyond what is run: no evaluation inside the timed epochs
-        budget=BudgetConfig(name="bench", epochs=10_000, dataset_size=dataset_size, tl_buffer_size=50_000,
-                            tl_init_size=0, eval_every=10_000, eval_episodes=1, final_eval_every=10_000),
-        out_dir=out, data_dir=data_dir, progress=False, bf16=bf16, threads_model=threads, health_grad_every=0,
-    )
-    tr = ImitationTrainer(cfg, out)
-    # a full 50K B^TL, as at the paper's settings (the relabel cost grows with it): random
-    # target transitions, here the cached 50K B^TR dataset instead of a fresh 50K collection
-    full = load_or_build_dataset("cs", "random", size=50_000, seed=0, image_size=32, data_dir=data_dir, progress=False)
-    tr.buffers["target_learner"].extend(full.data[:50_000].to_tensordict())
-    rows = []
-    for _ in range(epochs):
-        r = tr.train_epoch()  # the trainer's own epoch, with its per-phase timings
-        rows.append({"epoch_s": r["time/epoch_s"], "model_s": r["time/model_s"], "relabel_s": r["time/relabel_s"],
-                     "health_s": r["time/health_s"], "sac_s": r["time/rl_s"], "collect_s": r["time/collect_s"],
-                     "tl_size": len(tr.buffers["target_learner"])})
-    tr.close()
-    best = min(rows, key=lambda r: r["epoch_s"])
-    times = sorted(r["epoch_s"] for r in rows)
-    return {"bf16": bf16, "threads_model": threads, "epochs": rows, "best": best, "median_epoch_s": times[len(times) // 2]}
 
 
 def bench_env(steps: int) -> dict:
@@ -248,14 +212,6 @@ def markdown(res: dict) -> str:
         met = t.get(key)
         rows.append(f"| {name} | {target} | {value} | {'yes' if met else 'no' if met is not None else '—'} |")
 
-    for k, label in (("epoch_fp32", "fp32 + channels_last"), ("epoch_bf16", "bf16 autocast (opt-in)")):
-        if k in res:
-            b = res[k]["best"]
-            med = res[k].get("median_epoch_s")
-            extra = f"; median of {len(res[k]['epochs'])} {med:.1f} s" if med is not None else ""
-            rows.append(f"| pend-to-cs epoch, {label}, B^TL {b['tl_size'] // 1000}K | ≤ 60 s | best {b['epoch_s']:.1f} s "
-                        f"(model {b['model_s']:.1f}, relabel {b['relabel_s']:.1f}, health {b.get('health_s', 0.0):.1f}, SAC {b['sac_s']:.1f}, "
-                        f"collect {b['collect_s']:.1f}){extra} | {'yes' if b['epoch_s'] <= 60 else 'no'} |")
     if "env" in res:
         e = res["env"]
         row("rendered env steps/s, TorchRL / raw loop (cs, 32 px)", "≥ 0.8",
@@ -280,7 +236,7 @@ def main():
     p.add_argument("--quick", action="store_true", help="fewer repetitions (a rough check)")
     p.add_argument("--data-dir", default=None)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--skip", nargs="*", default=[], choices=["epoch", "env", "relabel", "sac", "rss"])
+    p.add_argument("--skip", nargs="*", default=[], choices=["env", "relabel", "sac", "rss"])
     p.add_argument("--table", action="store_true", help="print the markdown table of an existing --out JSON")
     a = p.parse_args()
     if a.table:
@@ -300,16 +256,10 @@ def main():
         torch.set_num_threads(1)
         res["env"] = bench_env(300 if q else 1000)
         print("env", res["env"], flush=True)
-    if "epoch" not in a.skip:
-        res["epoch_fp32"] = bench_epoch(False, 1 if q else 3, a.data_dir, 2000 if q else 5000, a.threads)
-        print("epoch fp32", res["epoch_fp32"]["best"], flush=True)
-        res["epoch_bf16"] = bench_epoch(True, 1 if q else 3, a.data_dir, 2000 if q else 5000, a.threads)
-        print("epoch bf16", res["epoch_bf16"]["best"], flush=True)
     if "rss" not in a.skip:
         res["rss"] = bench_rss()
         print("rss", res["rss"], flush=True)
     res["targets"] = {
-        "epoch_le_60s": min(res[k]["best"]["epoch_s"] for k in ("epoch_fp32", "epoch_bf16") if k in res) <= 60 if "epoch_fp32" in res else None,
         "env_ratio_ge_0.8": res["env"]["ratio"] >= 0.8 if "env" in res else None,
         "relabel_speedup_ge_10": res["relabel"]["speedup"] >= 10 if "relabel" in res else None,
         "sac_ratio_ge_0.7": res["sac"]["ratio"] >= 0.7 if "sac" in res else None,

@@ -221,7 +221,7 @@ def test_buffer_episodes_in_a_wrapped_fifo():
 def tiny_run(tmp_path_factory, data_dir):
     """A real one-epoch run of a tiny config (the recipe's code path, in-process), shared by the
     figure tests because training it is their slowest part."""
-    from torchrl_diffil.trainers.run import run_diffil
+    from _recipe import run_diffil
 
     out = tmp_path_factory.mktemp("analysis") / "run"
     torch.set_num_threads(1)

@@ -255,11 +255,11 @@ def test_reward_form_sets_the_saturation_range():
 def test_one_epoch_of_the_trainer(tmp_path, data_dir):
     """The real trainer, one tiny epoch: the feature model trains for 3 of the 5 model steps,
     the reward discriminator for all; every logged loss is finite."""
-    from torchrl_diffil.trainers.imitation import ImitationTrainer
+    from _recipe import build, train
 
     cfg = tiny_config(tmp_path / "run", data_dir, "d3il", d3il=D3ILConfig(feature_steps=3, feature_batch_size=4))
-    trainer = ImitationTrainer(cfg, cfg.out_dir)
-    summary = trainer.run()
+    trainer = build(cfg)
+    summary = train(trainer)
     row = trainer.history[0]
     losses = {k: v for k, v in row.items() if k.startswith("model/loss_")}
     assert {f"model/{k}" for k in (*D3ILLoss.FEATURE_LOSS_KEYS, *D3ILLoss.REWARD_LOSS_KEYS)} == set(losses)

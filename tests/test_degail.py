@@ -266,14 +266,15 @@ def test_reward_transform_equals_bulk_relabel_and_head(loss):
 
 # ------------------------------------------------------------------------------- the trainer
 def test_one_epoch_of_the_real_trainer(tmp_path, data_dir):
-    from torchrl_diffil.trainers.imitation import ImitationTrainer
+    from _recipe import build, train
+    from torchrl_diffil.trainers.imitation import model_batch, run_image_size
     from torchrl_diffil.trainers.learners import DeGAILLearner, learner_class
 
     cfg = tiny_config(tmp_path / "run", data_dir, "degail")
     cfg.degail.mi_adapt_every = 2
     assert learner_class("degail") is DeGAILLearner
-    trainer = ImitationTrainer(cfg, cfg.out_dir)
-    trainer.run()
+    trainer = build(cfg)
+    train(trainer)
     row = trainer.history[0]
     for key in ("loss_discriminator", "loss_statistics", "loss_prior_dual", "gan_loss", "mi_expert", "mi_prior",
                 "mi_penalty_expert", "mi_constant", "prior_mi_constant", *(f"acc_{b}" for b in BUFFERS)):
@@ -293,11 +294,11 @@ def test_one_epoch_of_the_real_trainer(tmp_path, data_dir):
     # diagnostics leave the models and the global RNG as they were
     state = {k: v.clone() for k, v in learner.modules.state_dict().items()}
     rng = torch.get_rng_state()
-    learner.diagnostics(trainer.model_batch(trainer.diag_replay), 2)
+    learner.diagnostics(model_batch(trainer.replay.diagnostics, cfg.scenario.model_batch_size, trainer.device), 2)
     assert torch.equal(torch.get_rng_state(), rng)
     assert all(torch.equal(v, state[k]) for k, v in learner.modules.state_dict().items())
     assert all(m.training for m in learner.modules.modules())
     # the whole learner state (networks, lambda_E, log lambda_P, MINE averages, optimizers) round-trips
-    fresh = DeGAILLearner(cfg, trainer.image_size, torch.device("cpu"))
+    fresh = DeGAILLearner(cfg, run_image_size(cfg), torch.device("cpu"))
     fresh.load_state_dict(learner.state_dict())
     assert all(torch.equal(v, state[k]) for k, v in fresh.modules.state_dict().items())

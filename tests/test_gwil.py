@@ -278,12 +278,12 @@ def test_learner_cache_survives_state_dict_and_checks_the_expert():
 
 # ------------------------------------------------------------------------------ the trainer
 def test_one_trainer_epoch(tmp_path, data_dir):
-    from torchrl_diffil.trainers.imitation import ImitationTrainer
+    from _recipe import build, train
 
     cfg = tiny_config(tmp_path / "run", data_dir, "gwil")
-    trainer = ImitationTrainer(cfg, cfg.out_dir)
+    trainer = build(cfg)
     assert set(trainer.buffers) == {"source_expert", "target_learner"}  # only B^SE is read
-    trainer.run()
+    train(trainer)
     row = trainer.history[0]
     for key in ("gwil/gw_distance_solved_mean", "gwil/raw_reward_mean", "reward/mean", "reward/std",
                 "sac/loss_actor", "eval/return"):

@@ -6,20 +6,19 @@ import pytest
 import torch
 
 from _batches import BUFFERS, diffil_batch
+from _recipe import build, health, train
 from _tiny import tiny_config
 from torchrl_diffil.modules import make_diffil_models
 from torchrl_diffil.modules.networks import LabelNet
 from torchrl_diffil.objectives import DIFFILLoss
 from torchrl_diffil.trainers.health import (
-    encoder_gradient_norms,
-    feature_scale,
     health_flags,
     health_summary,
     is_failure,
-    label_means_by_mode,
     reward_distribution,
     reward_exploitation,
 )
+from torchrl_diffil.trainers.learners.diffil import encoder_gradient_norms, feature_scale, label_means_by_mode
 
 EPS = 1e-12
 
@@ -287,11 +286,9 @@ def test_encoder_gradient_norms_one_per_encoder_side_term():
 
 
 def _tiny_trainer(tmp_path, data_dir, name, epochs=1, health_expert_steps=300, **kw):
-    from torchrl_diffil.trainers.imitation import ImitationTrainer
-
     cfg = tiny_config(tmp_path / name, data_dir, budget={"health_expert_steps": health_expert_steps, "epochs": epochs},
                       **kw)
-    return ImitationTrainer(cfg, cfg.out_dir)
+    return build(cfg)
 
 
 def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
@@ -302,9 +299,8 @@ def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
         trainer = _tiny_trainer(tmp_path, data_dir, name, health_grad_every=every, epochs=2,
                                 health_expert_steps=300 if extra else 0)
         if extra:  # the label/reward diagnostics an extra time, before the real epoch
-            trainer.fill_initial_target_learner()
-            trainer.health(torch.zeros(len(trainer.buffers["target_learner"]), 1))
-        trainer.run()
+            health(trainer, torch.zeros(len(trainer.buffers["target_learner"]), 1))
+        train(trainer)
         runs[name] = trainer
     assert "grad_encoder/reconstruction" in runs["on"].history[0]
     assert "grad_encoder/reconstruction" not in runs["off"].history[0]
@@ -315,7 +311,7 @@ def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
     assert math.isfinite(on["reward/random_per_step"])
     assert on["reward/true_progress"] is not None
     assert "reward/expert_per_step" not in runs["off"].history[1]
-    for a, b in ((runs["off"].learner.models, runs["on"].learner.models), (runs["off"].sac_loss, runs["on"].sac_loss)):
+    for a, b in ((runs["off"].learner.models, runs["on"].learner.models), (runs["off"].sac.loss, runs["on"].sac.loss)):
         for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
             assert torch.equal(va, vb), k
     assert runs["off"].eval_returns == runs["on"].eval_returns
@@ -323,7 +319,7 @@ def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
 
 def test_recalibrated_reward_batchnorm_reads_like_training_mode(tmp_path, data_dir):
     trainer = _tiny_trainer(tmp_path, data_dir, "recal", reward_batchnorm="recalibrated")
-    trainer.run()
+    train(trainer)
     row = trainer.history[0]
     assert row["labels/max_mode_gap"] < 0.1  # eval-mode labels now read as the losses' batch statistics do
     bn = trainer.learner.models.label_seq.net[0]

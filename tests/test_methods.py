@@ -11,7 +11,7 @@ import torch
 from _tiny import RECIPE, ROOT, SMOKE_BUDGET, TINY_OVERRIDES, tiny_config
 from torchrl_diffil.objectives import BASELINE_NAMES, METHODS
 from torchrl_diffil.trainers.config import DIFFILRunConfig, config_from_dict
-from torchrl_diffil.trainers.imitation import ImitationTrainer
+from _recipe import build, evaluate, health, relabel, train
 from torchrl_diffil.trainers.learners import LEARNERS, learner_class
 
 
@@ -37,12 +37,11 @@ def test_every_registered_method_has_a_learner():
 
 
 def test_oracle_rewards_are_the_true_rewards(tmp_path, data_dir):
-    trainer = ImitationTrainer(_cfg("oracle_sac", tmp_path / "run", data_dir), tmp_path / "run")
+    trainer = build(_cfg("oracle_sac", tmp_path / "run", data_dir))
     assert trainer.buffers.keys() == {"target_learner"}  # no static dataset is loaded or built
-    trainer.fill_initial_target_learner()
-    rewards = trainer.relabel_target_learner()
+    rewards = relabel(trainer)
     assert torch.equal(rewards, trainer.buffers["target_learner"].data["reward"].float().reshape(-1, 1))
-    row = trainer.health(rewards)
+    row = health(trainer, rewards)
     assert row["reward/corr_true"] == pytest.approx(1.0)
     assert "reward/frac_near_zero" not in row  # no saturation flag for a reward without a learned range
 
@@ -56,16 +55,16 @@ def test_evaluation_episodes_have_the_budgeted_length(tmp_path, data_dir, monkey
     monkeypatch.setattr(imitation, "evaluate_policy",
                         lambda env, policy, episodes, max_steps: lengths.append(max_steps) or [0.0] * episodes)
     for steps in (7, 0):
-        trainer = ImitationTrainer(tiny_config(tmp_path / str(steps), data_dir, "oracle_sac",
-                                               budget={"eval_episode_steps": steps}), tmp_path / str(steps))
+        trainer = build(tiny_config(tmp_path / str(steps), data_dir, "oracle_sac",
+                                    budget={"eval_episode_steps": steps}))
         trainer.epoch = 1
-        assert trainer.evaluate()["eval/return_per_step"] == 0.0
+        assert evaluate(trainer)["eval/return_per_step"] == 0.0
     assert SMOKE_BUDGET["eval_episode_steps"] == 100
     assert lengths == [7, 7, 1000, 1000]  # the running-mean episode and the final-mean episode
 
 
 def _state(trainer):
-    return {**trainer.learner.state_dict(), "sac": trainer.sac_loss.state_dict()}
+    return {**trainer.learner.state_dict(), "sac": trainer.sac.loss.state_dict()}
 
 
 def _assert_same(a, b, where=""):
@@ -102,10 +101,10 @@ def test_recipe_run_then_resume_equals_an_unbroken_run(method, tmp_path, data_di
 
     cfg = config_from_dict(m["config"])
     cfg.budget.epochs, cfg.resume = 2, True
-    resumed = ImitationTrainer(cfg, out)
-    resumed.run()
-    unbroken = ImitationTrainer(_cfg(method, tmp_path / "unbroken", data_dir, epochs=2), tmp_path / "unbroken")
-    unbroken.run()
+    resumed = build(cfg)
+    train(resumed)
+    unbroken = build(_cfg(method, tmp_path / "unbroken", data_dir, epochs=2))
+    train(unbroken)
     assert resumed.eval_returns == unbroken.eval_returns
     _assert_same(_state(resumed), _state(unbroken))
 
@@ -130,3 +129,16 @@ def test_a_method_section_rejects_an_unknown_key(method):
 
     with pytest.raises(ConfigError, match=rf"{method}\.no_such_key"):
         config_from_dict({"method": method, method: {"no_such_key": 1}})
+
+
+def test_the_recipe_loop_reproduces_the_pinned_fixed_seed_run(tmp_path, data_dir):
+    """The tiny DIFF-IL run (2 epochs, seed 0) through ``recipes/diffil.py``'s loop logs the same
+    losses, diagnostics, rewards and evaluation returns as the trainer class it replaced (pinned
+    in ``tests/data/tiny_run_metrics.json``, with the commit and CPU that made them), to float
+    rounding: moving the loop changed no draw of any random stream and no computation."""
+    pinned = json.loads((ROOT / "tests" / "data" / "tiny_run_metrics.json").read_text())
+    metrics = train(build(tiny_config(tmp_path / "run", data_dir, budget={"epochs": 2})))
+    assert metrics["eval_returns"] == pytest.approx(pinned["eval_returns"], rel=1e-3, abs=1e-3)
+    for got, ref in zip(metrics["history"], pinned["history"], strict=True):
+        for key, value in ref.items():
+            assert got[key] == pytest.approx(value, rel=1e-3, abs=1e-4), key

@@ -92,3 +92,18 @@ def test_epoch_cost_amortises_evaluation_and_the_gradient_diagnostic():
     assert summary["model_gflops_per_s"] == pytest.approx(3600.0 / 60.0)
     assert summary["model_share_of_peak"] == pytest.approx(60.0 / 90.0)
     assert "| pend-to-cs | beside |" in mod.table({"settings": {"pend-to-cs": {"beside": summary}}})
+
+
+def test_bf16_auto_is_decided_at_start_up_and_recorded(monkeypatch):
+    from torchrl_diffil.trainers.config import ConfigError, DIFFILRunConfig, resolve_bf16, validate
+    from torchrl_diffil.trainers.run import run_config
+    import torchrl_diffil.modules.fused as fused
+
+    for native in (True, False):
+        monkeypatch.setattr(fused, "cpu_bf16_supported", lambda native=native: native)
+        assert resolve_bf16("auto", "cpu") is native
+    assert resolve_bf16(True, "cpu") is True and resolve_bf16(False, "cpu") is False
+    cfg = run_config({"bf16": "auto"})
+    assert cfg.bf16 is False  # the last patched CPU: no native bf16; the resolved value is what config.yaml records
+    with pytest.raises(ConfigError, match="'bf16' = 'maybe'.*valid: true, false, auto"):
+        validate(DIFFILRunConfig(bf16="maybe"))

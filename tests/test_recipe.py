@@ -266,3 +266,18 @@ def test_scenario_yamls_pin_the_paper_tables():
         assert (c["lambda_gp"], c["alpha"], c["lambda_label_seq_source"], c["lambda_label_seq_target"],
                 c["lambda_label_frame"], c["model_lr"]) == (10, 0.5, 10, 1e-3, 10, 1e-3)
         assert c["gp_scaled_by_disc"] is True  # chosen between the paper's two placements: the other diverged (docs/measurements.md)
+
+
+def test_a_two_job_local_sweep_through_the_joblib_launcher(tmp_path, data_dir):
+    """``-m hydra/launcher=joblib hydra.launcher.n_jobs=2 seed=0,1``: two tiny runs in parallel
+    processes, one run directory each (``out_dir`` is swept with the seed), datasets shared."""
+    base = tmp_path / "sweep"
+    res = _run(["-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "seed=0,1", *TINY,
+                f"out_dir={base}/seed${{seed}}", f"data_dir={data_dir}", f"hydra.sweep.dir={tmp_path / 'multirun'}"])
+    assert res.returncode == 0, res.stderr[-3000:]
+    seeds = {}
+    for k in (0, 1):
+        m = json.loads((base / f"seed{k}" / "metrics.json").read_text())
+        assert m["epochs_done"] == 1
+        seeds[k] = m["seed"]
+    assert seeds == {0: 0, 1: 1}

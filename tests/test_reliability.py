@@ -5,7 +5,8 @@ import torch
 
 from _tiny import tiny_config
 from torchrl_diffil.trainers.common import atomic_save, safe_load
-from torchrl_diffil.trainers.imitation import ImitationTrainer, NonFiniteError
+from _recipe import build, model_phase, run_diffil, train
+from torchrl_diffil.trainers.imitation import NonFiniteError
 
 
 def _cfg(tmp_path, data_dir, epochs=1, **kw):
@@ -14,8 +15,8 @@ def _cfg(tmp_path, data_dir, epochs=1, **kw):
 
 def test_nan_loss_stops_with_its_name_and_keeps_checkpoint(tmp_path, data_dir, monkeypatch):
     cfg = _cfg(tmp_path, data_dir)
-    trainer = ImitationTrainer(cfg, cfg.out_dir)
-    trainer.run()  # epoch 1: a good checkpoint
+    trainer = build(cfg)
+    train(trainer)  # epoch 1: a good checkpoint
     good = (tmp_path / "run" / "checkpoint.pt").read_bytes()
     cfg.budget.epochs = 2
     real = trainer.learner.loss.generator_loss
@@ -27,14 +28,14 @@ def test_nan_loss_stops_with_its_name_and_keeps_checkpoint(tmp_path, data_dir, m
 
     monkeypatch.setattr(trainer.learner.loss, "generator_loss", poisoned)
     with pytest.raises(NonFiniteError, match="loss_reconstruction.*epoch 1"):
-        trainer.run()
+        train(trainer)
     assert (tmp_path / "run" / "checkpoint.pt").read_bytes() == good
     assert int(safe_load(tmp_path / "run" / "checkpoint.pt")["epoch"]) == 1
 
 
 def test_skip_mode_skips_non_finite_steps(tmp_path, data_dir, monkeypatch):
     cfg = _cfg(tmp_path, data_dir, on_nan="skip")
-    trainer = ImitationTrainer(cfg, cfg.out_dir)
+    trainer = build(cfg)
     real = trainer.learner.loss.critic_loss
     before = [p.detach().clone() for p in trainer.learner.models.critic_parameters()]
 
@@ -44,8 +45,7 @@ def test_skip_mode_skips_non_finite_steps(tmp_path, data_dir, monkeypatch):
         return out
 
     monkeypatch.setattr(trainer.learner.loss, "critic_loss", poisoned)
-    trainer.fill_initial_target_learner()
-    trainer.model_phase()
+    model_phase(trainer)
     after = list(trainer.learner.models.critic_parameters())
     assert all(torch.equal(a, b) for a, b in zip(before, after))  # no step was taken
 
@@ -83,9 +83,8 @@ def test_resume_from_a_corrupt_checkpoint_names_it(tmp_path, data_dir):
     cfg = _cfg(tmp_path, data_dir, resume=True)
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "checkpoint.pt").write_bytes(b"\x00" * 100)
-    trainer = ImitationTrainer(cfg, cfg.out_dir)
     with pytest.raises(ValueError, match="checkpoint.pt"):
-        trainer.run()
+        build(cfg)
 
 
 def test_a_run_made_under_an_older_rendering_refuses_to_resume(tmp_path):
@@ -94,7 +93,7 @@ def test_a_run_made_under_an_older_rendering_refuses_to_resume(tmp_path):
     import json
 
     from torchrl_diffil.trainers.config import ConfigError
-    from torchrl_diffil.trainers.run import check_render_revisions, run_diffil
+    from torchrl_diffil.trainers.run import check_render_revisions
 
     cfg = tiny_config(tmp_path / "run", tmp_path / "data", resume=True)  # pend-to-cs
     run = tmp_path / "run"

@@ -88,15 +88,14 @@ def test_a_scenario_file_outside_the_package_runs_end_to_end(tmp_path, data_dir)
 def test_the_learner_env_and_its_initial_buffer_see_the_target_shift(tmp_path, data_dir):
     from torchrl_diffil.envs import find_transform
     from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
-    from torchrl_diffil.trainers.imitation import ImitationTrainer
+    from _recipe import build
     from torchrl_diffil.transforms import ColourPermute
 
     cfg = DIFFILRunConfig(scenario=ScenarioConfig(**SHIFTED), method="oracle_sac", data_dir=str(data_dir),
                           budget=BudgetConfig(**{**SMOKE_BUDGET, "tl_init_size": 50}), out_dir=str(tmp_path / "run"),
                           progress=False)
-    trainer = ImitationTrainer(validate(cfg), cfg.out_dir)
+    trainer = build(validate(cfg))
     assert find_transform(trainer.env, ColourPermute).order == "brg"
-    trainer.fill_initial_target_learner()
     stored = trainer.buffers["target_learner"].data
     # B^TL's frames are the shifted renders: replaying the same seed through a plain env and
     # permuting its frames gives them back

@@ -234,11 +234,11 @@ def test_a_model_step_updates_every_network_once_and_skips_on_a_failed_check(tmp
 
 
 def test_one_epoch_of_the_real_trainer(tmp_path, data_dir):
-    from torchrl_diffil.trainers.imitation import ImitationTrainer
+    from _recipe import build, train
 
     cfg = _cfg(tmp_path, data_dir)
-    trainer = ImitationTrainer(cfg, cfg.out_dir)
-    trainer.run()
+    trainer = build(cfg)
+    train(trainer)
     row = trainer.history[0]
     for key in ("model/loss_expert", "model/loss_domain", "model/acc_domain", "model/acc_expert_source_expert",
                 "model/acc_expert_target_learner", "tpil/acc_domain", "tpil/expert_prob_target_learner",

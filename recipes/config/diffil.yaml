@@ -30,7 +30,8 @@ logger: csv               # csv | wandb (offline works: WANDB_MODE=offline) | no
 resume: false
 progress: true
 channels_last: true       # CNN memory format: same numbers, faster on CPU
-bf16: false               # opt-in bf16 autocast for the CNNs (changes numerics slightly)
+bf16: false               # bf16 autocast for the CNNs: true | false | auto (true where the CPU/GPU has native
+                          # bf16 kernels; changes numerics slightly; the run's config.yaml records the choice)
 threads_model: 2
 threads_rl: 1
 on_nan: stop              # stop | skip

@@ -76,8 +76,8 @@ def select_episode(buf: FrameBuffer, which: str | int = "first", *, rows: torch.
 def rollout_learner_episode(run: RunAnalysis, max_steps: int | None = None, seed: int | None = None) -> Episode:
     """Roll the checkpoint's SAC actor out deterministically in the target env (with pixels).
 
-    ``max_steps`` defaults to the learner episode length; ``seed`` to the run's seed + 20,000
-    (distinct from the training and evaluation envs).
+    ``max_steps`` defaults to the learner episode length; ``seed`` to the run's ``analysis_env``
+    seed stream (:mod:`~torchrl_diffil.trainers.seeds`: distinct from the training and evaluation envs).
     """
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -87,7 +87,9 @@ def rollout_learner_episode(run: RunAnalysis, max_steps: int | None = None, seed
 
     spec = ENV_SPECS[run.target]
     steps = int(max_steps or spec.expert_episode_length)
-    env = make_env(run.target, seed=run.seed + 20_000 if seed is None else seed, episode=steps,
+    from ..trainers.seeds import stream_seed
+
+    env = make_env(run.target, seed=stream_seed(run.seed, "analysis_env") if seed is None else seed, episode=steps,
                    image_size=run.image_size, shifts=run.cfg.scenario.target_shifts)
     actor = make_sac_actor(spec.state_dim, env.action_spec)
     loss, _ = make_sac_loss(actor, make_sac_critic(spec.state_dim, spec.action_dim),

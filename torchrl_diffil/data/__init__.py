@@ -1,6 +1,6 @@
 """Experts, offline pixel datasets and frame buffers (paper Appendix B.1)."""
 from .buffer import (  # noqa: F401
-    TRANSITION_KEYS, FrameBuffer, FrameSampler, FrameStorage, FrameWriter, frame_replay_buffer, relabel_frame_buffer,
+    STATE_ROWS, TRANSITION_KEYS, FrameBuffer, FrameSampler, FrameStorage, FrameWriter, frame_replay_buffer, relabel_frame_buffer,
     transitions_from_rollout,
 )
 from .datasets import (  # noqa: F401

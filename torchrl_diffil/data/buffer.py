@@ -34,10 +34,13 @@ from torchrl.data.replay_buffers.writers import Writer
 from ..modules.networks import SEQ_LEN
 
 __all__ = ["FrameBuffer", "TRANSITION_KEYS", "FrameStorage", "FrameWriter", "FrameSampler", "frame_replay_buffer",
-           "relabel_frame_buffer"]
+           "relabel_frame_buffer", "STATE_ROWS"]
 
 TRANSITION_KEYS = ("pixels", "next_pixels", "observation", "next_observation", "action", "reward",
                    "terminated", "truncated", "done", "step_count", "episode_length")
+#: ``rows=`` value of a replay buffer whose batches are the state side of transitions with the
+#: learned reward (:meth:`FrameBuffer.gather_states`): what SAC trains on
+STATE_ROWS = "states"
 
 
 class FrameBuffer:
@@ -63,6 +66,7 @@ class FrameBuffer:
         self._data = None
         self._size = 0
         self._cursor = 0  # next row to write
+        self._learned_reward: torch.Tensor | None = None
         if data is not None:
             if data.shape[0] == self.capacity:
                 self._data, self._size = data, self.capacity
@@ -80,6 +84,7 @@ class FrameBuffer:
             rows, n = rows[-self.capacity:], self.capacity
         idx = (torch.arange(n) + self._cursor) % self.capacity
         self._data[idx] = rows
+        self._learned_reward = None
         self._cursor = int((self._cursor + n) % self.capacity)
         self._size = min(self.capacity, self._size + n)
         return idx
@@ -90,6 +95,15 @@ class FrameBuffer:
     def clear(self) -> None:
         """Forget every stored row (capacity unchanged)."""
         self._data, self._size, self._cursor = None, 0, 0
+        self._learned_reward = None
+
+    def set_learned_rewards(self, rewards: torch.Tensor) -> None:
+        """The learned reward ``[len(self), 1]`` of every stored row, in storage order (a
+        relabelling's output): what :meth:`gather_states` returns as ``("next", "reward")``.
+        Cleared by the next :meth:`extend`, so a batch never pairs new rows with old rewards."""
+        if rewards.shape[0] != self._size:
+            raise ValueError(f"{rewards.shape[0]} learned rewards for {self._size} stored rows")
+        self._learned_reward = rewards.reshape(-1, 1)
 
     @property
     def data(self) -> TensorDictBase:
@@ -153,6 +167,22 @@ class FrameBuffer:
                 "step_count": rows["step_count"] + 1, "episode_length": rows["episode_length"],
             }, batch_size=[idx.shape[0]])
         return out if keys is None else out.select(*keys)
+
+    def gather_states(self, idx: torch.Tensor) -> TensorDict:
+        """Rows ``idx`` as a SAC batch: ``observation``, ``action`` and ``("next", ...)``
+        ``observation``, ``reward`` (the learned reward of :meth:`set_learned_rewards`, never the
+        stored true reward), ``done``, ``terminated``; no frames are copied."""
+        if self._learned_reward is None:
+            raise RuntimeError("no learned rewards for the stored rows: relabel the buffer "
+                               "(set_learned_rewards) after its last extend")
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        data = self._data
+        return TensorDict({
+            "observation": data["observation"][idx], "action": data["action"][idx],
+            "next": {"observation": data["next_observation"][idx],
+                     "reward": self._learned_reward[idx.to(self._learned_reward.device)],
+                     "done": data["done"][idx], "terminated": data["terminated"][idx]},
+        }, batch_size=[idx.shape[0]])
 
     def next_sequence_index(self, length: int = SEQ_LEN) -> tuple[torch.Tensor, torch.Tensor]:
         """For bulk relabelling: indices of the frames of ``o_seq,t+1`` of every stored row.
@@ -287,6 +317,8 @@ class FrameStorage(_DumpsStateDict, Storage):
         super().__init__(max_size=buffer.capacity)
         self.buffer = buffer
         self.keys = keys
+        self._gather = buffer.gather_states if keys == STATE_ROWS else \
+            (lambda index: buffer.gather(index, keys=keys))
 
     @property
     def max_size(self) -> int:
@@ -300,7 +332,7 @@ class FrameStorage(_DumpsStateDict, Storage):
         raise RuntimeError("FrameStorage keeps transitions in time order: write through FrameWriter / ReplayBuffer.extend")
 
     def get(self, index) -> TensorDict:
-        return self.buffer.gather(torch.as_tensor(index, dtype=torch.long).reshape(-1), keys=self.keys)
+        return self._gather(torch.as_tensor(index, dtype=torch.long).reshape(-1))
 
     def __len__(self) -> int:
         return len(self.buffer)
@@ -378,7 +410,9 @@ def frame_replay_buffer(buffer: FrameBuffer, *, batch_size: int | None = None,
     ``rb.extend(rows)`` appends time-ordered transitions (:func:`transitions_from_rollout`
     rows); ``rb.sample()`` returns gathered rows with ``pixels_seq`` and ``("next",
     "pixels_seq")``, so a :class:`~torchrl_diffil.transforms.DIFFILReward` passed as
-    ``transform`` labels each sampled batch with the current models.
+    ``transform`` labels each sampled batch with the current models. ``keys``: only those
+    entries (no frame copies unless asked for), or :data:`STATE_ROWS`: SAC batches with the
+    buffer's learned rewards (:meth:`FrameBuffer.gather_states`).
 
     Examples:
         >>> import torch

@@ -20,7 +20,7 @@ from ..objectives.methods import METHOD_NAMES, METHODS
 from .learners import D3ILConfig, DeGAILConfig, GWILConfig, TPILConfig
 
 __all__ = ["ScenarioConfig", "BudgetConfig", "DIFFILRunConfig", "ConfigError", "validate", "METHOD_NAMES", "config_from_dict",
-           "FAMILY_DEFAULTS", "SCENARIO_HYPERPARAMETERS", "METHOD_OPTIONS", "variant_options"]
+           "FAMILY_DEFAULTS", "SCENARIO_HYPERPARAMETERS", "METHOD_OPTIONS", "variant_options", "resolve_bf16"]
 
 
 class ConfigError(ValueError):
@@ -136,7 +136,9 @@ class DIFFILRunConfig:
     resume: bool = False
     progress: bool = True
     channels_last: bool = True
-    bf16: bool = False
+    # bf16 autocast for the CNNs: true | false | auto (true where the device has native bf16
+    # kernels: resolve_bf16, at start-up; the run's config.yaml records the choice)
+    bf16: Any = False
     threads_model: int = 2
     threads_rl: int = 1
     on_nan: str = "stop"
@@ -175,6 +177,21 @@ def variant_options(config: dict) -> dict:
     as its default."""
     default = DIFFILRunConfig()
     return {k: config[k] for k in METHOD_OPTIONS if k in config and config[k] != getattr(default, k)}
+
+
+def resolve_bf16(value, device: str) -> bool:
+    """``bf16=auto`` as the device decides it: on CPU, oneDNN's native bf16 kernels (AVX-512
+    BW/VL/DQ, AVX-NE-CONVERT or AMX; emulated bf16 is several times slower than float32,
+    docs/measurements.md); on CUDA, ``torch.cuda.is_bf16_supported()``. ``true`` / ``false`` stay."""
+    if value != "auto":
+        return value
+    import torch
+
+    if device.startswith("cuda"):
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    from ..modules.fused import cpu_bf16_supported
+
+    return cpu_bf16_supported()
 
 
 def _fail(key, value, why):
@@ -263,6 +280,8 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
         _fail("batchnorm_momentum", cfg.batchnorm_momentum, "must be in (0, 1] (torch's convention: the weight of the new batch)")
     if cfg.batchnorm_recalibration_batches <= 0:
         _fail("batchnorm_recalibration_batches", cfg.batchnorm_recalibration_batches, "must be positive")
+    if cfg.bf16 not in (True, False, "auto"):
+        _fail("bf16", cfg.bf16, "valid: true, false, auto (true where the device has native bf16 kernels)")
     if cfg.logger not in ("csv", "wandb", "none"):
         _fail("logger", cfg.logger, "valid: csv, wandb, none")
     if cfg.on_nan not in ("stop", "skip"):

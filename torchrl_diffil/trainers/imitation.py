@@ -1,28 +1,24 @@
-"""The epoch loop of every method (paper Algorithm 1, Appendix B.1): collector → replay buffers
-→ the method's model steps → rewards → SAC.
+"""The pieces of a run and what one epoch does with them (paper Algorithm 1, Appendix B.1).
 
-The four buffers are torchrl ``ReplayBuffer`` objects over frame stores
-(:func:`~torchrl_diffil.data.frame_replay_buffer`): the static ``B^SE, B^SR, B^TR`` and the
-learner's FIFO ``B^TL``, which a torchrl ``Collector`` fills. The method itself is an
-:class:`~torchrl_diffil.trainers.learners.ImitationLearner` (DIFF-IL, its ablations, the
-comparison methods, SAC on the true reward); everything else is shared, so the methods
-compare on equal footing. Per epoch (:meth:`ImitationTrainer.train_epoch`):
+The epoch loop itself is written out in ``recipes/diffil.py`` (as TorchRL's
+``sota-implementations`` do): it builds the pieces with the ``make_*`` functions below and runs,
+per epoch,
 
-1. ``N_model`` model steps of the learner on batches sampled from the four replay buffers
-   (``B^SE, B^SR`` source, ``B^TR, B^TL`` target); for DIFF-IL the WGAN critics every step on
-   features computed without encoder gradients, the encoder / decoders / label nets every
-   ``n = 5`` steps.
-2. ``B^TL`` relabelled once with the current (now frozen) models (for DIFF-IL: every stored
-   frame encoded once, rewards ``R_t`` of Eq. A.6 from the per-frame features, the same
-   numbers as the :class:`~torchrl_diffil.transforms.DIFFILReward` transform on sampled
-   batches, tested).
-3. The run's health diagnostics (:mod:`~torchrl_diffil.trainers.health`): the shared reward
-   diagnostics and the learner's own.
-4. ``N_RL`` SAC updates (torchrl ``SACLoss``, true target states) on ``B^TL`` batches.
-5. 1,000 new learner transitions collected into ``B^TL``.
-6. Evaluation on the true target reward (never used for training); :meth:`ImitationTrainer.run`
-   then logs and writes an atomic checkpoint (models, optimizers, SAC, ``B^TL``, RNG state,
-   epoch, history).
+1. ``N_model`` model steps of the method's
+   :class:`~torchrl_diffil.trainers.learners.ImitationLearner` on batches of the four replay
+   buffers (``B^SE, B^SR`` source, ``B^TR, B^TL`` target): :func:`model_phase`;
+2. ``B^TL`` relabelled once with the current (now frozen) models: :func:`relabel` (for
+   DIFF-IL every stored frame encoded once, the rewards ``R_t`` of Eq. A.6);
+3. the run's health diagnostics (:mod:`~torchrl_diffil.trainers.health`): :func:`health_row`;
+4. ``N_RL`` SAC updates (torchrl ``SACLoss`` on true target states, batches from a torchrl
+   replay buffer over ``B^TL`` carrying the learned reward): :func:`sac_update`;
+5. 1,000 new learner transitions from a torchrl ``Collector`` into ``B^TL``: :func:`collect`;
+6. evaluation on the true target reward (never used for training): :func:`evaluate`; then the
+   epoch's row (:func:`finish_row`), logging, an atomic checkpoint and ``metrics.json``
+   (:class:`ImitationRun`).
+
+Everything but the learner is shared by every method, so the methods compare on equal footing.
+Every random stream is named in :mod:`~torchrl_diffil.trainers.seeds`.
 """
 from __future__ import annotations
 
@@ -31,31 +27,35 @@ import math
 import sys
 import time
 import warnings
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
-from tqdm import tqdm
+from torchrl.data import ReplayBuffer
 
-from ..data import FrameBuffer, load_or_build_dataset, transitions_from_rollout
-from ..data.buffer import frame_replay_buffer
+from ..data import STATE_ROWS, FrameBuffer, frame_replay_buffer, load_or_build_dataset, transitions_from_rollout
 from ..data.datasets import collect_transitions
 from ..envs import ENV_SPECS, make_env, registered_description, render_revision
 from ..modules.fused import cpu_bf16_supported
 from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
 from ..objectives import BUFFER_NAMES
 from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
-from .config import DIFFILRunConfig
+from .config import DIFFILRunConfig, resolve_bf16
 from .flops import model_step_flops
 from .health import health_flags, health_summary, is_failure, reward_distribution, reward_exploitation
-from .learners import ImitationLearner, learner_class
+from .learners import ImitationLearner, LossCheck, learner_class
+from .seeds import stream_generator, stream_seed
 
-__all__ = ["ImitationTrainer", "NonFiniteError", "load_static_datasets", "run_image_size"]
-
-_SAC_COLUMNS = ("observation", "action", "next_observation", "done", "terminated")
+__all__ = ["NonFiniteError", "load_static_datasets", "run_image_size", "make_buffers", "make_health_rows",
+           "Replay", "make_replay_buffers", "make_learner", "make_envs", "SAC", "make_sac", "make_collector",
+           "fill_target_learner", "model_batch", "model_phase", "relabel", "health_row", "sac_update", "collect",
+           "evaluate", "finish_row", "PhaseTimer", "finite_check", "ImitationRun", "render_revisions",
+           "env_descriptions", "peak_rss_mib"]
 
 
 def peak_rss_mib() -> float | None:
@@ -114,392 +114,411 @@ def load_static_datasets(cfg: DIFFILRunConfig, *, data_dir=None, progress: bool 
                                         shifts=getattr(s, f"{_STATIC[name][0]}_shifts"), **ds) for name in names}
 
 
-class ImitationTrainer:
-    """Builds every piece of a run from a validated :class:`DIFFILRunConfig` and runs it: the
-    method's :class:`~torchrl_diffil.trainers.learners.ImitationLearner` (``cfg.method``) and
-    the shared parts (datasets, ``B^TL``, collector, SAC, evaluation, health, checkpoints).
+# ------------------------------------------------------------------------------------------
+# Building the pieces
+# ------------------------------------------------------------------------------------------
+def make_buffers(cfg: DIFFILRunConfig) -> dict[str, FrameBuffer]:
+    """The four frame stores: the static datasets the method reads (paper B.1: ``B^SE, B^SR,
+    B^TR``, only those its learner lists) and an empty ``B^TL`` of ``budget.tl_buffer_size``."""
+    buffers = load_static_datasets(cfg, progress=cfg.progress, names=learner_class(cfg.method).static_buffers)
+    buffers["target_learner"] = FrameBuffer(capacity=cfg.budget.tl_buffer_size)
+    return buffers
 
-    Args:
-        cfg: the validated run configuration.
-        run_dir: where the checkpoint, metrics, logs and learning curve go.
-        logger: a torchrl ``Logger`` (or ``None``).
+
+def make_health_rows(cfg: DIFFILRunConfig, buffers: dict[str, FrameBuffer]) -> dict[str, FrameBuffer]:
+    """Rows the "reward exploited" and "reward pays random behaviour" checks score each epoch:
+    ``budget.health_expert_steps`` of the target's own expert (evaluation only) and as many
+    ``B^TR`` rows (whole episodes from its start). Empty when the check is off or the method
+    reads no ``B^TR`` (oracle SAC, GWIL: no per-row reward)."""
+    n = cfg.budget.health_expert_steps
+    if not n or "target_random" not in buffers:
+        return {}
+    expert = load_static_datasets(cfg, progress=cfg.progress, names=("target_expert",), size=n)["target_expert"]
+    return {"target_expert": expert, "target_random": FrameBuffer(data=buffers["target_random"].data[:n])}
+
+
+class Replay(NamedTuple):
+    """The torchrl replay buffers of a run, views of the same frame stores.
+
+    ``target_learner``: ``B^TL``'s full rows (the collector writes through it; a user samples
+    reward-transform-ready rows from it). ``model`` / ``diagnostics`` / ``recalibration``: per
+    buffer, the rows a model step reads (only the learner's keys: no per-row frame copies), each
+    with its own random stream (turning a diagnostic off leaves the training draws unchanged).
+    ``sac``: ``B^TL``'s state side with its learned rewards, ``rl_batch_size`` rows a batch.
     """
 
-    def __init__(self, cfg: DIFFILRunConfig, run_dir: str | Path, logger=None):
-        self.cfg = cfg
-        self.run_dir = Path(run_dir)
-        self.logger = logger
-        self.device = torch.device(cfg.device)
-        if cfg.bf16 and self.device.type == "cpu" and not cpu_bf16_supported():
-            warnings.warn("bf16=true on a CPU without native bf16 kernels (AVX-512 BW/VL/DQ, AVX-NE-CONVERT or AMX): "
-                          "autocast emulates bf16 there, several times slower than float32 (docs/measurements.md); "
-                          "bf16=false is faster on this machine", stacklevel=2)
-        s, b = cfg.scenario, cfg.budget
-        self.source, self.target = s.source, s.target
-        seed_everything(cfg.seed)
-        self.image_size = run_image_size(cfg)
-        # --- static datasets (paper B.1: B^SE, B^SR, B^TR; only those the method reads) --------
-        learner_cls = learner_class(cfg.method)
-        self.buffers = load_static_datasets(cfg, progress=cfg.progress, names=learner_cls.static_buffers)
-        self.buffers["target_learner"] = FrameBuffer(capacity=b.tl_buffer_size)
-        # the target's own expert, scored by the learned reward for the "reward exploited" check
-        # against B^TR (the methods without B^TR, oracle_sac and GWIL, have no per-row reward)
-        self.target_expert = None
-        if b.health_expert_steps and "target_random" in learner_cls.static_buffers:
-            self.target_expert = load_static_datasets(cfg, progress=cfg.progress, names=("target_expert",),
-                                                      size=b.health_expert_steps)["target_expert"]
-            # as many B^TR rows (whole episodes from its start), for the "reward pays random behaviour" check
-            self.target_random_sample = FrameBuffer(data=self.buffers["target_random"].data[:b.health_expert_steps])
-        # --- the method: its models, losses and reward ---------------------------------------------
-        # seeded again: building a missing dataset draws from the global RNG, and a run must
-        # start from the same weights whether its datasets were cached or not
-        seed_everything(cfg.seed)
-        self.learner: ImitationLearner = learner_cls(cfg, self.image_size, self.device, autocast=self._autocast,
-                                                     buffers=self.buffers)
-        # --- target learner (SAC on true target states) -----------------------------------------
-        spec_t = ENV_SPECS[s.target]
-        # the shifts' noise stream from a seed of its own: B^TR was rendered with seed cfg.seed
-        self.env = make_env(s.target, seed=cfg.seed + 1000, episode="learner", image_size=self.image_size,
-                            shifts=s.target_shifts)
-        self.eval_env = make_env(s.target, from_pixels=False, seed=cfg.seed + 10_000, episode="learner")
-        self.actor = make_sac_actor(spec_t.state_dim, self.env.action_spec)
-        self.critic = make_sac_critic(spec_t.state_dim, spec_t.action_dim)
-        self.sac_loss, self.target_updater = make_sac_loss(self.actor, self.critic, gamma=cfg.gamma, tau=cfg.tau,
-                                                                alpha_init=cfg.sac_alpha_init)
-        self.sac_loss.to(self.device)
-        self.opt_sac = adam(self.sac_loss.parameters(), cfg.sac_lr)
-        self.generator = torch.Generator().manual_seed(cfg.seed)
-        # diagnostics draw their own batches: turning them on or off leaves training unchanged;
-        # the BatchNorm recalibration (part of training) has its own draws too
-        self.diag_generator = torch.Generator().manual_seed(cfg.seed + 7)
-        self.recal_generator = torch.Generator().manual_seed(cfg.seed + 8)
-        # --- replay buffers (torchrl ReplayBuffer over the frame stores) ---------------------------
-        # B^TL as the collector writes it and a user samples it (full rows, reward transform-ready)
-        self.tl_replay = frame_replay_buffer(self.buffers["target_learner"], generator=self.generator)
-        # the model losses' view of the four buffers: only their keys, no per-row frame copies
-        keys = self.learner.batch_keys
-        replays = {}
-        for name, gen in (("model", self.generator), ("diag", self.diag_generator), ("recal", self.recal_generator)):
-            replays[name] = {n: frame_replay_buffer(self.buffers[n], keys=keys, generator=gen)
-                             for n in BUFFER_NAMES} if keys else None
-        self.model_replay, self.diag_replay, self.recal_replay = replays["model"], replays["diag"], replays["recal"]
-        # --- state -------------------------------------------------------------------------------
-        self.epoch = 0
-        self.env_steps = 0
-        self.history: list[dict] = []
-        self.eval_returns: list[float] = []
-        self.wall = 0.0
-        self.final_eval: dict | None = None
-        self._collector = None
-        self._model_phase_flops: float | None = None
+    target_learner: ReplayBuffer
+    model: dict[str, ReplayBuffer]
+    diagnostics: dict[str, ReplayBuffer]
+    recalibration: dict[str, ReplayBuffer]
+    sac: ReplayBuffer
 
-    # ------------------------------------------------------------------------------ B^TL
-    def fill_initial_target_learner(self) -> None:
-        """``B^TL`` starts with random target transitions (paper B.1), learner episode length
-        (the learner's rows carry no time label, so no episode is rolled out past the rows kept)."""
-        n = self.cfg.budget.tl_init_size
-        if n:
-            rows = collect_transitions(self.target, None, n, episode="learner", seed=self.cfg.seed + 1,
-                                       image_size=self.image_size, progress=self.cfg.progress, desc="B^TL init",
-                                       shifts=self.cfg.scenario.target_shifts, whole_episodes=False)
-            self.tl_replay.extend(rows)
 
-    def collect(self) -> None:
-        """Collects ``budget.env_steps_per_epoch`` learner transitions into ``B^TL`` (torchrl ``Collector``)."""
-        if self._collector is None:
-            self.env.set_seed(self.cfg.seed + 1000 + self.epoch)
-            # the policy runs where the actor lives: a different policy_device would make the
-            # collector act with its own copy of the actor, which SAC updates never reach
-            on_cpu = self.device.type == "cpu"
-            self._collector = Collector(self.env, self.actor, frames_per_batch=self.cfg.budget.env_steps_per_epoch,
-                                        total_frames=-1, reset_at_each_iter=False,
-                                        policy_device=None if on_cpu else self.device, env_device=None,
-                                        storing_device=None if on_cpu else "cpu",
-                                        auto_register_policy_transforms=False)
-            self._collector_iter = iter(self._collector)
-        batch = next(self._collector_iter)
-        self.tl_replay.extend(transitions_from_rollout(batch))
-        self.env_steps += batch.numel()
+def make_replay_buffers(cfg: DIFFILRunConfig, buffers: dict[str, FrameBuffer], batch_keys) -> Replay:
+    """The run's :class:`Replay` over ``buffers``; training batches share the ``batches`` seed
+    stream (the order of draws is the loop's), diagnostics and recalibration have their own."""
+    batches = stream_generator(cfg.seed, "batches")
+    tl = buffers["target_learner"]
 
-    # ------------------------------------------------------------------------------ models
-    def model_batch(self, replay: dict | None = None) -> TensorDict:
-        """``model_batch_size`` samples of each buffer, one sub-tensordict per buffer (the input
-        of the learner's model step), drawn from ``replay`` (default: the training draws)."""
-        n = self.cfg.scenario.model_batch_size
-        replay = self.model_replay if replay is None else replay
-        return TensorDict({name: replay[name].sample(n).to(self.device) for name in BUFFER_NAMES}, batch_size=[])
+    def views(stream_gen):
+        if not batch_keys:
+            return {}
+        return {n: frame_replay_buffer(buffers[n], keys=batch_keys, generator=stream_gen) for n in BUFFER_NAMES}
 
-    def model_phase_flops(self) -> float:
-        """FLOPs of one epoch's model phase (:func:`~torchrl_diffil.trainers.flops.model_step_flops`
+    return Replay(target_learner=frame_replay_buffer(tl, generator=batches), model=views(batches),
+                  diagnostics=views(stream_generator(cfg.seed, "diagnostics")),
+                  recalibration=views(stream_generator(cfg.seed, "recalibration")),
+                  sac=frame_replay_buffer(tl, keys=STATE_ROWS, generator=batches, batch_size=cfg.rl_batch_size))
+
+
+def make_learner(cfg: DIFFILRunConfig, buffers: dict[str, FrameBuffer], device: torch.device) -> ImitationLearner:
+    """The method's learner (networks, losses, optimizers, reward), from the ``global`` seed
+    (re-seeded here: building a missing dataset draws from the global RNG, and a run starts
+    from the same weights whether its datasets were cached or not)."""
+    bf16 = resolve_bf16(cfg.bf16, cfg.device)  # already decided when the config came through run_config
+    if bf16 and device.type == "cpu" and not cpu_bf16_supported():
+        warnings.warn("bf16=true on a CPU without native bf16 kernels (AVX-512 BW/VL/DQ, AVX-NE-CONVERT or AMX): "
+                      "autocast emulates bf16 there, several times slower than float32 (docs/measurements.md); "
+                      "bf16=false is faster on this machine", stacklevel=2)
+    seed_everything(stream_seed(cfg.seed, "global"))
+
+    def autocast():  # bf16 autocast for the CNN work when bf16=true (opt-in: it changes the numerics)
+        return torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16)
+    return learner_class(cfg.method)(cfg, run_image_size(cfg), device, autocast=autocast, buffers=buffers)
+
+
+def make_envs(cfg: DIFFILRunConfig):
+    """The learner's pixel env (the target, its shifts, the run's image size) and a state-only
+    evaluation env of the same target."""
+    s = cfg.scenario
+    env = make_env(s.target, seed=stream_seed(cfg.seed, "learner_env"), episode="learner",
+                   image_size=run_image_size(cfg), shifts=s.target_shifts)
+    eval_env = make_env(s.target, from_pixels=False, seed=stream_seed(cfg.seed, "eval_env"), episode="learner")
+    return env, eval_env
+
+
+class SAC(NamedTuple):
+    """The target learner: a tanh-Gaussian actor, torchrl ``SACLoss`` (twin Q), its target
+    updater and one Adam over every parameter (paper Appendix A.3-A.4)."""
+
+    actor: torch.nn.Module
+    loss: torch.nn.Module
+    target_updater: object
+    optimizer: torch.optim.Optimizer
+
+
+def make_sac(cfg: DIFFILRunConfig, env, device: torch.device) -> SAC:
+    spec = ENV_SPECS[cfg.scenario.target]
+    actor = make_sac_actor(spec.state_dim, env.action_spec)
+    loss, updater = make_sac_loss(actor, make_sac_critic(spec.state_dim, spec.action_dim), gamma=cfg.gamma,
+                                  tau=cfg.tau, alpha_init=cfg.sac_alpha_init)
+    loss.to(device)
+    return SAC(actor, loss, updater, adam(loss.parameters(), cfg.sac_lr))
+
+
+def make_collector(cfg: DIFFILRunConfig, env, actor, device: torch.device, epoch: int) -> Iterator:
+    """An endless torchrl ``Collector`` of ``budget.env_steps_per_epoch`` learner transitions a
+    batch (re)started at ``epoch`` (its env seeded from the ``learner_env`` stream and the epoch)."""
+    env.set_seed(stream_seed(cfg.seed, "learner_env", epoch))
+    # the policy runs where the actor lives: a different policy_device would make the
+    # collector act with its own copy of the actor, which SAC updates never reach
+    on_cpu = device.type == "cpu"
+    return Collector(env, actor, frames_per_batch=cfg.budget.env_steps_per_epoch, total_frames=-1,
+                     reset_at_each_iter=False, policy_device=None if on_cpu else device, env_device=None,
+                     storing_device=None if on_cpu else "cpu", auto_register_policy_transforms=False)
+
+
+# ------------------------------------------------------------------------------------------
+# The epoch's phases
+# ------------------------------------------------------------------------------------------
+def fill_target_learner(cfg: DIFFILRunConfig, tl_replay: ReplayBuffer) -> None:
+    """``B^TL`` starts with ``budget.tl_init_size`` random target transitions (paper B.1), learner
+    episode length (the learner's rows carry no time label, so no episode is rolled out past the
+    rows kept)."""
+    n = cfg.budget.tl_init_size
+    if n:
+        rows = collect_transitions(cfg.scenario.target, None, n, episode="learner",
+                                   seed=stream_seed(cfg.seed, "target_learner_init"), image_size=run_image_size(cfg),
+                                   progress=cfg.progress, desc="B^TL init", shifts=cfg.scenario.target_shifts,
+                                   whole_episodes=False)
+        tl_replay.extend(rows)
+
+
+def model_batch(views: dict[str, ReplayBuffer], n: int, device: torch.device) -> TensorDict:
+    """``n`` rows of each of the four buffers, one sub-tensordict per buffer (a model step's input)."""
+    return TensorDict({name: views[name].sample(n).to(device) for name in BUFFER_NAMES}, batch_size=[])
+
+
+def finite_check(on_nan: str, where_epoch: Callable[[], int]) -> LossCheck:
+    """The loss check the phases run: ``True`` when every ``loss_*`` entry is finite; otherwise
+    :class:`NonFiniteError` (``on_nan=stop``) or a printed skip (``on_nan=skip``)."""
+    def check(losses: TensorDict, where: str) -> bool:
+        bad = [k for k, v in losses.items() if k.startswith("loss_") and not torch.isfinite(v).all()]
+        if not bad:
+            return True
+        msg = f"non-finite {', '.join(bad)} in {where} at epoch {where_epoch()}"
+        if on_nan == "stop":
+            raise NonFiniteError(msg + " (the last good checkpoint is kept; on_nan=skip skips such steps)")
+        print("skipping step: " + msg, flush=True)
+        return False
+    return check
+
+
+def model_phase(learner: ImitationLearner, views: dict[str, ReplayBuffer], steps: int, batch_size: int,
+                device: torch.device, check: LossCheck) -> dict:
+    """``steps`` model steps of the learner (step ``k`` = 1 .. steps, its schedule's clock), each
+    on a fresh :func:`model_batch`; returns the mean of every scalar it logged, ``model/<key>``."""
+    if not learner.batch_keys:
+        return {}
+    logs: dict[str, list] = {}
+    learner.train()
+    for k in range(1, steps + 1):
+        out = learner.model_step(model_batch(views, batch_size, device), k, check)
+        for key, v in out.items():
+            if v.numel() == 1:
+                logs.setdefault(key, []).append(float(v.detach()))
+    return {f"model/{k}": sum(v) / len(v) for k, v in logs.items()}
+
+
+@torch.no_grad()
+def relabel(learner: ImitationLearner, buffers: dict[str, FrameBuffer], recalibration: dict[str, ReplayBuffer],
+            batch_size: int, device: torch.device, method: str, epoch: int) -> torch.Tensor:
+    """Rewards ``[N, 1]`` of every ``B^TL`` row from the learner's current models, also set on
+    ``B^TL`` for the SAC batches (:meth:`~torchrl_diffil.data.FrameBuffer.set_learned_rewards`)."""
+    tl = buffers["target_learner"]
+    rewards = learner.rewards(tl, lambda: model_batch(recalibration, batch_size, device))
+    if not torch.isfinite(rewards).all():
+        raise NonFiniteError(f"non-finite {method} reward at epoch {epoch}")
+    tl.set_learned_rewards(rewards)
+    return rewards
+
+
+def health_row(learner: ImitationLearner, buffers: dict[str, FrameBuffer], health_rows: dict[str, FrameBuffer],
+               diagnostics: dict[str, ReplayBuffer], rewards: torch.Tensor, *, batch_size: int, device: torch.device,
+               epoch: int, newest: int, env_steps: int) -> dict:
+    """This epoch's diagnostics (:mod:`~torchrl_diffil.trainers.health`): the learner's own on a
+    fresh diagnostic batch (for DIFF-IL: label means in both BatchNorm modes, every
+    ``health_grad_every`` epochs the gradient each loss term sends into the encoder), the
+    ``B^TL`` reward distribution and its correlation with the stored true reward, and, once
+    the learner has collected (``env_steps``), the learned reward of its ``newest`` rows against
+    the target expert's and ``B^TR``'s (:func:`~torchrl_diffil.trainers.health.reward_exploitation`)."""
+    batch = model_batch(diagnostics, batch_size, device) if diagnostics else None
+    row = learner.diagnostics(batch, epoch)
+    tl = buffers["target_learner"]
+    true = tl.data["reward"]
+    row.update(reward_distribution(rewards, true, learner.reward_range))
+    if health_rows and env_steps:
+        expert = learner.score_rows(health_rows["target_expert"])
+        if expert is not None:  # no per-row reward (GWIL)
+            rows = tl.newest_rows(newest)
+            row.update(reward_exploitation(
+                rewards[rows.to(rewards.device)], true[rows], expert, health_rows["target_expert"].data["reward"],
+                float(buffers["target_random"].data["reward"].double().mean()),
+                learned_random=learner.score_rows(health_rows["target_random"])))
+    return row
+
+
+SAC_LOGGED = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
+
+
+def sac_update(sac: SAC, batch: TensorDict, check: LossCheck, device: torch.device) -> dict | None:
+    """One SAC update (actor, twin Q, entropy weight) on a ``B^TL`` batch with learned rewards;
+    its logged scalars, or ``None`` for a step skipped by ``check``."""
+    if device.type != "cpu":
+        # on CPU the batch stays device-less: SACLoss is slower on a tensordict that carries
+        # a device (per-entry device checks; docs/measurements.md)
+        batch = batch.to(device)
+    out = sac.loss(batch)
+    if not check(out, "SAC loss"):
+        return None
+    total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+    sac.optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    sac.optimizer.step()
+    sac.target_updater.step()
+    return {key: float(out[key].detach()) for key in SAC_LOGGED}
+
+
+def collect(collector: Iterator, tl_replay: ReplayBuffer) -> int:
+    """One collector batch of learner transitions into ``B^TL``; returns how many."""
+    batch = next(collector)
+    tl_replay.extend(transitions_from_rollout(batch))
+    return batch.numel()
+
+
+def evaluate(cfg: DIFFILRunConfig, eval_env, actor, epoch: int, eval_returns: list[float]) -> tuple[dict, dict | None]:
+    """Evaluation due after epoch ``epoch`` (1-based), on the true target reward (never used in
+    training): ``budget.eval_episodes`` every ``budget.eval_every`` epochs (appended to
+    ``eval_returns``, whose last 10 are the paper's measure) and ``budget.final_eval_episodes``
+    every ``budget.final_eval_every`` epochs and at the last one. Returns the row's ``eval/*``
+    entries and, when the final evaluation ran, its record (epoch, returns, mean)."""
+    b = cfg.budget
+    H = b.eval_episode_steps or ENV_SPECS[cfg.scenario.target].expert_episode_length
+    # seeded from the epoch: a resumed run evaluates from the same starts as an unbroken one
+    eval_env.set_seed(stream_seed(cfg.seed, "eval_env", epoch))
+    out, final = {}, None
+    last = epoch == b.epochs
+    if epoch % b.eval_every == 0 or last:
+        rets = evaluate_policy(eval_env, actor, b.eval_episodes, H)
+        eval_returns.extend(rets)
+        out["eval/return"] = sum(rets) / len(rets)
+        out["eval/return_per_step"] = out["eval/return"] / H
+        out["eval/last10_mean"] = sum(eval_returns[-10:]) / len(eval_returns[-10:])
+    if epoch % b.final_eval_every == 0 or last:
+        rets = evaluate_policy(eval_env, actor, b.final_eval_episodes, H)
+        out["eval/final_mean"] = sum(rets) / len(rets)
+        out["eval/final_std"] = float(torch.tensor(rets).std()) if len(rets) > 1 else 0.0
+        final = {"epoch": epoch, "returns": rets, "mean": out["eval/final_mean"]}
+    return out, final
+
+
+class PhaseTimer:
+    """Wall time of each named phase of an epoch: ``with timer("model"): ...``."""
+
+    def __init__(self):
+        self.times: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, name: str):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.times[name] = time.perf_counter() - t
+
+
+def finish_row(row: dict, times: dict[str, float], history: list[dict], model_gflop: float) -> dict:
+    """Completes an epoch's metrics row: the health flags and verdict given the epochs before,
+    the wall time of each phase (``time/<phase>_s``, ``time/epoch_s`` their sum), the model
+    phase's FLOPs and achieved rate (``perf/model_gflop``, ``perf/model_gflops_per_s``, how close
+    it ran to the machine: docs/measurements.md) and the process's peak memory."""
+    flags = health_flags(row, history)
+    row["health/flags"] = flags
+    row["health/failed"] = float(any(is_failure(f) for f in flags))
+    row["health/verdict"] = "; ".join(flags) if flags else "healthy"
+    row.update({f"time/{name}_s": t for name, t in times.items()})
+    row["time/epoch_s"] = sum(times.values())
+    if model_gflop:
+        row["perf/model_gflop"] = model_gflop
+        row["perf/model_gflops_per_s"] = model_gflop / times["model"]
+    row["memory/peak_rss_mib"] = peak_rss_mib()
+    return row
+
+
+def progress_line(row: dict, final_eval_episodes: int) -> str:
+    """One line per epoch: returns, the reward's state and the health verdict."""
+    parts = [f"epoch {row['epoch']}"]
+    if "eval/return" in row:
+        parts.append(f"return {row['eval/return']:.1f} (last10 {row['eval/last10_mean']:.1f})")
+    if "eval/final_mean" in row:
+        parts.append(f"{final_eval_episodes}-episode mean {row['eval/final_mean']:.1f}")
+    corr = row.get("reward/corr_true")
+    parts.append(f"reward {row['reward/mean']:.3g}+-{row['reward/std']:.2g}"
+                 + (f" r_true {corr:.2f}" if corr is not None else ""))
+    if "model/wasserstein_seq" in row:  # methods without a WGAN critic have none
+        parts.append(f"W_seq {row['model/wasserstein_seq']:.3g}")
+    parts.append("health: " + row["health/verdict"])
+    return " | ".join(parts)
+
+
+# ------------------------------------------------------------------------------------------
+# The run's state: checkpoint, resume, metrics
+# ------------------------------------------------------------------------------------------
+@dataclass
+class ImitationRun:
+    """Everything a run checkpoints and reports: its pieces (as the ``make_*`` functions built
+    them) and its progress. The recipe's loop updates ``epoch``, ``env_steps``, ``history``,
+    ``eval_returns``, ``final_eval`` and ``wall``; :meth:`save_checkpoint` writes all of it
+    atomically (models, optimizers, SAC and target networks, the whole ``B^TL``, every RNG and
+    generator state) and :meth:`load_checkpoint` restores it, so a killed run continues as if
+    unbroken (tested)."""
+
+    cfg: DIFFILRunConfig
+    run_dir: Path
+    buffers: dict[str, FrameBuffer]
+    replay: Replay
+    learner: ImitationLearner
+    sac: SAC
+    env: object
+    eval_env: object
+    health_rows: dict[str, FrameBuffer] = field(default_factory=dict)
+    device: torch.device = torch.device("cpu")
+    logger: object = None
+    epoch: int = 0
+    env_steps: int = 0
+    wall: float = 0.0
+    history: list[dict] = field(default_factory=list)
+    eval_returns: list[float] = field(default_factory=list)
+    final_eval: dict | None = None
+    _model_phase_flops: float | None = None
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.run_dir / "checkpoint.pt"
+
+    def model_phase_gflop(self) -> float:
+        """GFLOPs of one epoch's model phase (:func:`~torchrl_diffil.trainers.flops.model_step_flops`
         over one cycle of the model-step schedule, times ``model_train_num``), counted once per
         process on the first rows of each buffer; 0 for a method without model steps."""
         if self._model_phase_flops is None:
             self._model_phase_flops = 0.0
-            if self.learner.batch_keys and all(len(self.buffers[name]) for name in BUFFER_NAMES):
-                n = self.cfg.scenario.model_batch_size
-                idx = torch.arange(n)
-                batch = TensorDict({name: self.buffers[name].gather(idx % len(self.buffers[name]),
-                                                                    keys=self.learner.batch_keys).to(self.device)
-                                    for name in BUFFER_NAMES}, batch_size=[])
-                cycle = self.cfg.critic_steps_per_generator_step
-                self._model_phase_flops = (model_step_flops(self.learner, batch, cycle)
+            if self.learner.batch_keys and all(len(self.buffers[n]) for n in BUFFER_NAMES):
+                rows = self.cfg.scenario.model_batch_size
+                batch = TensorDict({n: self.buffers[n].gather(torch.arange(rows) % len(self.buffers[n]),
+                                                              keys=self.learner.batch_keys).to(self.device)
+                                    for n in BUFFER_NAMES}, batch_size=[])
+                self._model_phase_flops = (model_step_flops(self.learner, batch, self.cfg.critic_steps_per_generator_step)
                                            * self.cfg.scenario.model_train_num)
-        return self._model_phase_flops
+        return self._model_phase_flops / 1e9
 
-    def _check_finite(self, losses: TensorDict, where: str) -> bool:
-        bad = [k for k, v in losses.items() if k.startswith("loss_") and not torch.isfinite(v).all()]
-        if bad:
-            msg = f"non-finite {', '.join(bad)} in {where} at epoch {self.epoch}"
-            if self.cfg.on_nan == "stop":
-                raise NonFiniteError(msg + " (the last good checkpoint is kept; on_nan=skip skips such steps)")
-            tqdm.write("skipping step: " + msg)
-            return False
-        return True
+    def log(self, row: dict) -> None:
+        """The row's numbers to the run's torchrl logger (at the learner's env steps)."""
+        if self.logger is not None:
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and math.isfinite(v):
+                    self.logger.log_scalar(k, v, step=self.env_steps)
 
-    def _autocast(self):
-        """bf16 autocast for the CNN work when ``bf16=true`` (opt-in: it changes the numerics)."""
-        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.bf16)
-
-    def model_phase(self) -> dict:
-        """``model_train_num`` model steps of the learner (none for a method without models)."""
-        if not self.learner.batch_keys:
-            return {}
-        logs: dict[str, list] = {}
-        self.learner.train()
-        for k in range(1, self.cfg.scenario.model_train_num + 1):
-            out = self.learner.model_step(self.model_batch(), k, self._check_finite)
-            for key, v in out.items():
-                if v.numel() == 1:
-                    logs.setdefault(key, []).append(float(v.detach()))
-        return {f"model/{k}": sum(v) / len(v) for k, v in logs.items()}
-
-    # ------------------------------------------------------------------------------ rewards
-    @torch.no_grad()
-    def relabel_target_learner(self) -> torch.Tensor:
-        """Rewards ``[N, 1]`` of every ``B^TL`` row from the learner's current models."""
-        rewards = self.learner.rewards(self.buffers["target_learner"], lambda: self.model_batch(self.recal_replay))
-        if not torch.isfinite(rewards).all():
-            raise NonFiniteError(f"non-finite {self.cfg.method} reward at epoch {self.epoch}")
-        return rewards
-
-    # ------------------------------------------------------------------------------ health
-    def health(self, rewards: torch.Tensor) -> dict:
-        """This epoch's diagnostics (:mod:`~torchrl_diffil.trainers.health`): the learner's own
-        on a fresh diagnostic batch (for DIFF-IL: label means in both BatchNorm modes, every
-        ``health_grad_every`` epochs the gradient each loss term sends into the encoder), and
-        the ``B^TL`` reward distribution and its correlation with the stored true reward."""
-        td = self.model_batch(self.diag_replay) if self.diag_replay is not None else None
-        row = self.learner.diagnostics(td, self.epoch + 1)
-        true = self.buffers["target_learner"].data["reward"]
-        row.update(reward_distribution(rewards, true, self.learner.reward_range))
-        row.update(self._exploitation(rewards, true))
-        return row
-
-    def _exploitation(self, rewards: torch.Tensor, true: torch.Tensor) -> dict:
-        """:func:`~torchrl_diffil.trainers.health.reward_exploitation` on the rows the learner
-        collected last epoch (none before the first collection)."""
-        if self.target_expert is None or self.env_steps == 0:
-            return {}
-        expert = self.learner.score_rows(self.target_expert)
-        if expert is None:  # no per-row reward (GWIL)
-            return {}
-        newest = self.buffers["target_learner"].newest_rows(self.cfg.budget.env_steps_per_epoch)
-        return reward_exploitation(rewards[newest.to(rewards.device)], true[newest], expert,
-                                   self.target_expert.data["reward"],
-                                   float(self.buffers["target_random"].data["reward"].double().mean()),
-                                   learned_random=self.learner.score_rows(self.target_random_sample))
-
-    # ------------------------------------------------------------------------------ SAC
-    def rl_phase(self, rewards: torch.Tensor) -> dict:
-        buf = self.buffers["target_learner"]
-        data = buf.data
-        logs: dict[str, list] = {}
-        for _ in range(self.cfg.scenario.rl_train_num):
-            # SAC reads only the state-side columns of B^TL, by index: sampling whole rows from
-            # tl_replay would also gather their frame sequences (docs/measurements.md)
-            idx = buf.sample_indices(self.cfg.rl_batch_size, self.generator)
-            obs, act, next_obs, done, term = (data.get(k)[idx] for k in _SAC_COLUMNS)
-            batch = TensorDict({
-                "observation": obs, "action": act,
-                "next": {"observation": next_obs, "reward": rewards[idx.to(rewards.device)],
-                         "done": done, "terminated": term},
-            }, batch_size=[idx.shape[0]])
-            if self.device.type != "cpu":
-                # on CPU the batch stays device-less: SACLoss is slower on a tensordict that
-                # carries a device (per-entry device checks; docs/measurements.md)
-                batch = batch.to(self.device)
-            out = self.sac_loss(batch)
-            if not self._check_finite(out, "SAC loss"):
-                continue
-            total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
-            self.opt_sac.zero_grad(set_to_none=True)
-            total.backward()
-            self.opt_sac.step()
-            self.target_updater.step()
-            for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"):
-                logs.setdefault(key, []).append(float(out[key].detach()))
-        return {f"sac/{k}": sum(v) / len(v) for k, v in logs.items()}
-
-    # ------------------------------------------------------------------------------ loop
-    def _progress_line(self, row: dict) -> str:
-        """One line per epoch: returns, the reward's state and the health verdict."""
-        parts = [f"epoch {row['epoch']}"]
-        if "eval/return" in row:
-            parts.append(f"return {row['eval/return']:.1f} (last10 {row['eval/last10_mean']:.1f})")
-        if "eval/final_mean" in row:
-            parts.append(f"{self.cfg.budget.final_eval_episodes}-episode mean {row['eval/final_mean']:.1f}")
-        corr = row.get("reward/corr_true")
-        parts.append(f"reward {row['reward/mean']:.3g}+-{row['reward/std']:.2g}"
-                     + (f" r_true {corr:.2f}" if corr is not None else ""))
-        if "model/wasserstein_seq" in row:  # methods without a WGAN critic have none
-            parts.append(f"W_seq {row['model/wasserstein_seq']:.3g}")
-        parts.append("health: " + row["health/verdict"])
-        return " | ".join(parts)
-
-    def train_epoch(self) -> dict:
-        """One epoch of Algorithm 1 (module docstring, steps 1-6 without the checkpoint).
-
-        Returns the epoch's metrics row: losses and diagnostics, evaluation when due, the
-        health flags and verdict, and the wall time of each phase (``time/<phase>_s`` for
-        model, relabel, health, rl, collect, eval; ``time/epoch_s`` their sum), the model
-        phase's FLOPs and achieved rate (``perf/model_gflop``, ``perf/model_gflops_per_s``) and
-        the process's peak memory so far (``memory/peak_rss_mib``).
-        """
-        cfg = self.cfg
-        times: dict[str, float] = {}
-
-        @contextmanager
-        def phase(name: str):
-            t = time.perf_counter()
-            yield
-            times[name] = time.perf_counter() - t
-
-        with phase("model"):
-            torch.set_num_threads(cfg.threads_model)
-            row = self.model_phase()
-        with phase("relabel"):
-            rewards = self.relabel_target_learner()
-        with phase("health"):
-            row.update(self.health(rewards))
-        with phase("rl"):
-            torch.set_num_threads(cfg.threads_rl)
-            row.update(self.rl_phase(rewards))
-        with phase("collect"):
-            self.collect()
-        self.epoch += 1
-        row.update({"epoch": self.epoch, "env_steps": self.env_steps})
-        with phase("eval"):
-            row.update(self.evaluate())
-        flags = health_flags(row, self.history)
-        row["health/flags"] = flags
-        row["health/failed"] = float(any(is_failure(f) for f in flags))
-        row["health/verdict"] = "; ".join(flags) if flags else "healthy"
-        row.update({f"time/{name}_s": t for name, t in times.items()})
-        row["time/epoch_s"] = sum(times.values())
-        gflop = self.model_phase_flops() / 1e9
-        if gflop:  # how close the model phase ran to the machine (docs/measurements.md)
-            row["perf/model_gflop"] = gflop
-            row["perf/model_gflops_per_s"] = gflop / times["model"]
-        row["memory/peak_rss_mib"] = peak_rss_mib()
-        return row
-
-    def evaluate(self) -> dict:
-        """Evaluation due at this epoch, on the true target reward (never used in training):
-        ``budget.eval_episodes`` every ``budget.eval_every`` epochs (the running last-10 mean of
-        the paper) and ``budget.final_eval_episodes`` every ``budget.final_eval_every`` epochs
-        and at the last one."""
-        b = self.cfg.budget
-        H = b.eval_episode_steps or ENV_SPECS[self.target].expert_episode_length
-        # seeded from the epoch: a resumed run evaluates from the same starts as an unbroken one
-        self.eval_env.set_seed(self.cfg.seed + 10_000 + self.epoch)
-        out = {}
-        last = self.epoch == b.epochs
-        if self.epoch % b.eval_every == 0 or last:
-            rets = evaluate_policy(self.eval_env, self.actor, b.eval_episodes, H)
-            self.eval_returns.extend(rets)
-            out["eval/return"] = sum(rets) / len(rets)
-            out["eval/return_per_step"] = out["eval/return"] / H
-            out["eval/last10_mean"] = sum(self.eval_returns[-10:]) / len(self.eval_returns[-10:])
-        if self.epoch % b.final_eval_every == 0 or last:
-            rets = evaluate_policy(self.eval_env, self.actor, b.final_eval_episodes, H)
-            out["eval/final_mean"] = sum(rets) / len(rets)
-            out["eval/final_std"] = float(torch.tensor(rets).std()) if len(rets) > 1 else 0.0
-            self.final_eval = {"epoch": self.epoch, "returns": rets, "mean": out["eval/final_mean"]}
-        return out
-
-    def run(self) -> dict:
-        """Runs (or resumes, with ``resume=true``) until ``budget.epochs``; checkpoints every epoch."""
-        cfg, b = self.cfg, self.cfg.budget
-        ckpt = self.run_dir / "checkpoint.pt"
-        if cfg.resume and ckpt.exists():
-            self.load_checkpoint(ckpt)
-        elif len(self.buffers["target_learner"]) == 0:
-            self.fill_initial_target_learner()
-        bar = tqdm(total=b.epochs, initial=self.epoch, disable=not cfg.progress, desc=f"{cfg.method} {cfg.scenario.id}")
-        t0 = time.time() - self.wall
-        while self.epoch < b.epochs:
-            row = self.train_epoch()
-            line = self._progress_line(row)
-            bar.set_postfix_str(line)
-            tqdm.write(line)
-            self.wall = time.time() - t0
-            row["time/wall_s"] = self.wall
-            self.history.append(row)
-            if self.logger is not None:
-                for k, v in row.items():
-                    if isinstance(v, (int, float)) and math.isfinite(v):
-                        self.logger.log_scalar(k, v, step=self.env_steps)
-            self.save_checkpoint(ckpt)
-            self.write_metrics()
-            bar.update(1)
-        bar.close()
-        self.close()
-        return self.write_metrics()
-
-    def close(self) -> None:
-        """Stops the collector (its env stays usable)."""
-        if self._collector is not None:
-            self._collector.shutdown()
-            self._collector = None
-
-    # ------------------------------------------------------------------------------ state
     def state_dict(self) -> dict:
+        gens = {"generator": self.replay.sac.sampler.generator,
+                "diag_generator": _views_generator(self.replay.diagnostics),
+                "recal_generator": _views_generator(self.replay.recalibration)}
         return {
-            **self.learner.state_dict(), "sac": self.sac_loss.state_dict(), "opt_sac": self.opt_sac.state_dict(),
+            **self.learner.state_dict(), "sac": self.sac.loss.state_dict(), "opt_sac": self.sac.optimizer.state_dict(),
             "target_learner": self.buffers["target_learner"].state_dict(), "rng": rng_state(),
-            "generator": self.generator.get_state(), "diag_generator": self.diag_generator.get_state(),
-            "recal_generator": self.recal_generator.get_state(),
+            **{k: g.get_state() for k, g in gens.items() if g is not None},
             "epoch": self.epoch, "env_steps": self.env_steps,
             "wall": self.wall, "eval_returns": torch.tensor(self.eval_returns, dtype=torch.float64),
             "history_json": torch.frombuffer(bytearray(json.dumps(self.history).encode()), dtype=torch.uint8),
             "final_eval_json": torch.frombuffer(bytearray(json.dumps(self.final_eval).encode()), dtype=torch.uint8),
         }
 
-    def save_checkpoint(self, path: str | Path) -> Path:
-        return atomic_save(self.state_dict(), path)
+    def save_checkpoint(self) -> Path:
+        return atomic_save(self.state_dict(), self.checkpoint_path)
 
-    def load_checkpoint(self, path: str | Path) -> None:
+    def load_checkpoint(self, path: str | Path | None = None) -> None:
         # on the CPU: RNG and generator states must be CPU tensors, and B^TL lives on the CPU
         # (load_state_dict moves model and optimizer tensors to the models' device)
-        ck = safe_load(path, map_location="cpu")
+        ck = safe_load(path or self.checkpoint_path, map_location="cpu")
         self.learner.load_state_dict(ck)
-        self.sac_loss.load_state_dict(ck["sac"])
-        self.opt_sac.load_state_dict(ck["opt_sac"])
+        self.sac.loss.load_state_dict(ck["sac"])
+        self.sac.optimizer.load_state_dict(ck["opt_sac"])
         self.buffers["target_learner"].load_state_dict(ck["target_learner"])
         set_rng_state(ck["rng"])
-        self.generator.set_state(ck["generator"])
-        for name in ("diag_generator", "recal_generator"):  # absent from older checkpoints
-            if name in ck:
-                getattr(self, name).set_state(ck[name])
+        self.replay.sac.sampler.generator.set_state(ck["generator"])
+        for name, views in (("diag_generator", self.replay.diagnostics), ("recal_generator", self.replay.recalibration)):
+            gen = _views_generator(views)
+            if name in ck and gen is not None:  # absent from older checkpoints
+                gen.set_state(ck[name])
         if "final_eval_json" in ck:
             self.final_eval = json.loads(bytes(ck["final_eval_json"].tolist()).decode())
         self.epoch, self.env_steps, self.wall = int(ck["epoch"]), int(ck["env_steps"]), float(ck["wall"])
         self.eval_returns = ck["eval_returns"].tolist()
         self.history = json.loads(bytes(ck["history_json"].tolist()).decode())
 
-    def write_metrics(self) -> dict:
+    def metrics(self) -> dict:
+        """The run's summary (what ``metrics.json`` holds)."""
         last10 = self.eval_returns[-10:]
-        summary = {
+        return {
             "scenario": self.cfg.scenario.id, "method": self.cfg.method, "seed": self.cfg.seed,
             "epochs_done": self.epoch, "epochs_planned": self.cfg.budget.epochs, "env_steps": self.env_steps,
             "wall_time_s": self.wall, "final_return_last10_mean": sum(last10) / len(last10) if last10 else None,
@@ -507,5 +526,15 @@ class ImitationTrainer:
             "eval_returns": self.eval_returns, "history": self.history, "config": asdict(self.cfg),
             "render_revisions": render_revisions(self.cfg), "env_descriptions": env_descriptions(self.cfg),
         }
+
+    def write_metrics(self) -> dict:
+        summary = self.metrics()
         (self.run_dir / "metrics.json").write_text(json.dumps(summary, indent=2))
         return summary
+
+
+def _views_generator(views: dict[str, ReplayBuffer]) -> torch.Generator | None:
+    """The one generator a set of per-buffer views shares (``None`` without views)."""
+    for rb in views.values():
+        return rb.sampler.generator
+    return None

@@ -1,5 +1,5 @@
-"""Glue from a config to a finished run (output checks, logger, trainer), and how the recipes
-report a user's mistake.
+"""Glue around a run (config checks, output directory, logger, summary), and how the recipes
+report a user's mistake. The run itself is the epoch loop of ``recipes/diffil.py``.
 
 A user's mistake (a bad value, an unknown key, a value of the wrong type, an unknown
 scenario or budget) is one line on stderr and exit code 2, with no traceback: our
@@ -19,7 +19,7 @@ from pathlib import Path
 from ..objectives.methods import method_label
 from .config import ConfigError, DIFFILRunConfig, validate
 
-__all__ = ["run_diffil", "make_logger", "check_writable", "user_error_message", "exit_on_user_error",
+__all__ = ["prepare_run_dir", "run_summary", "make_logger", "check_writable", "user_error_message", "exit_on_user_error",
            "run_hydra_main", "register_config_envs", "run_config", "USER_ERROR_EXIT_CODE"]
 
 #: the exit code of a user's mistake (as ``argparse`` uses for bad arguments)
@@ -43,12 +43,14 @@ def register_config_envs(envs) -> list[str]:
 def run_config(values: dict) -> DIFFILRunConfig:
     """The recipe's composed config (a plain dict) as a validated :class:`DIFFILRunConfig`: its
     ``envs`` registered first (a scenario may name them), keys the schema does not know refused
-    (hydra lets ``+key=value`` in), every value checked. A mistake is a :class:`ConfigError`."""
-    from .config import config_from_dict
+    (hydra lets ``+key=value`` in), every value checked, ``bf16=auto`` decided for this machine
+    (:func:`~torchrl_diffil.trainers.config.resolve_bf16`). A mistake is a :class:`ConfigError`."""
+    from .config import config_from_dict, resolve_bf16
 
     register_config_envs(values.get("envs"))
     cfg = config_from_dict(values)
     validate(cfg)
+    cfg.bf16 = resolve_bf16(cfg.bf16, cfg.device)
     return cfg
 
 
@@ -103,9 +105,9 @@ def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path, purpose: str = "
             f"in another out_dir (nothing was changed)")
 
 
-def run_diffil(cfg: DIFFILRunConfig) -> dict:
-    """Run ``cfg.method`` (DIFF-IL, an ablation, a comparison method, the oracle SAC) as
-    configured; returns the metrics summary (also in ``metrics.json``).
+def prepare_run_dir(cfg: DIFFILRunConfig) -> Path:
+    """Checks a run's config and output directory before any work, then writes its resolved
+    ``config.yaml`` there; returns the directory.
 
     Raises :class:`ConfigError` (nothing written, no dataset built) for an invalid config, an
     ``out_dir`` that already holds a run (without ``resume=true``) or cannot be written, a run
@@ -131,20 +133,21 @@ def run_diffil(cfg: DIFFILRunConfig) -> dict:
     from dataclasses import asdict
 
     (run_dir / "config.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
-    from .imitation import ImitationTrainer
+    return run_dir
 
-    logger = make_logger(cfg.logger, run_dir, f"{cfg.scenario.id}_{cfg.method}_s{cfg.seed}")
-    trainer = ImitationTrainer(cfg, run_dir, logger=logger)
-    metrics = trainer.run()
+
+def run_summary(cfg: DIFFILRunConfig, metrics: dict) -> str:
+    """What a finished run prints: its returns and where its outputs are."""
+    run_dir = Path(cfg.out_dir)
     last = metrics["final_return_last10_mean"]
-    print(f"\n{method_label(cfg.method)} {cfg.scenario.id} ({cfg.method}, seed {cfg.seed}): {metrics['epochs_done']} epochs, "
-          f"{metrics['env_steps']} learner env steps, {metrics['wall_time_s']:.0f} s")
-    print(f"  evaluation returns: {[round(r, 1) for r in metrics['eval_returns']]}")
+    lines = [f"\n{method_label(cfg.method)} {cfg.scenario.id} ({cfg.method}, seed {cfg.seed}): {metrics['epochs_done']} "
+             f"epochs, {metrics['env_steps']} learner env steps, {metrics['wall_time_s']:.0f} s",
+             f"  evaluation returns: {[round(r, 1) for r in metrics['eval_returns']]}"]
     if last is not None:
-        print(f"  mean of the last 10 evaluation episodes: {last:.1f}")
-    print(f"  metrics: {run_dir / 'metrics.json'}\n  checkpoint: {run_dir / 'checkpoint.pt'}\n"
-          f"  logs: {run_dir / 'logs'}")
-    return metrics
+        lines.append(f"  mean of the last 10 evaluation episodes: {last:.1f}")
+    lines.append(f"  metrics: {run_dir / 'metrics.json'}\n  checkpoint: {run_dir / 'checkpoint.pt'}\n"
+                 f"  logs: {run_dir / 'logs'}")
+    return "\n".join(lines)
 
 
 # -------------------------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """What the epoch loop needs from an imitation method: the :class:`ImitationLearner` interface.
 
-:class:`~torchrl_diffil.trainers.imitation.ImitationTrainer` owns everything every method shares
-on equal footing (paper Appendix "Other Cross-Domain IL Methods": all methods use the same
+The epoch loop (``recipes/diffil.py``, with the pieces of :mod:`torchrl_diffil.trainers.imitation`)
+owns everything every method shares on equal footing (paper Appendix "Other Cross-Domain IL Methods": all methods use the same
 SAC learner): the static datasets and ``B^TL``, the collector, the SAC updates on true target
 states, evaluation, logging, health flags and checkpoints. A learner owns the rest: its
 networks and optimizers, what one model step does with a batch of the four buffers, and the

@@ -2,19 +2,22 @@
 Algorithm 1's model step and the reward of Eq. (A.6)."""
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import torch
 from tensordict import TensorDict
+from torch import nn
 
 from ...modules import DIFFILModels, make_diffil_models
-from ...objectives import DIFFILLoss
+from ...objectives import BUFFER_NAMES, DIFFILLoss
 from ...transforms import DIFFILReward
 from ..common import adam
-from ..health import encoder_gradient_norms, feature_scale, label_means_by_mode
 from .base import ImitationLearner, LossCheck, step_optimizers
 
-__all__ = ["DIFFILLearner", "build_models_and_losses"]
+__all__ = ["DIFFILLearner", "build_models_and_losses", "label_means_by_mode", "feature_scale",
+           "encoder_gradient_norms"]
 
 
 def build_models_and_losses(cfg, image_size: int) -> tuple[DIFFILModels, DIFFILLoss, DIFFILReward]:
@@ -112,3 +115,119 @@ class DIFFILLearner(ImitationLearner):
             if k and (epoch == 1 or epoch % k == 0):
                 row.update(encoder_gradient_norms(self.loss, batch))
         return row
+
+
+# ------------------------------------------------------------------------------------------
+# DIFF-IL's own health diagnostics (the generic ones: trainers.health)
+# ------------------------------------------------------------------------------------------
+@contextmanager
+def _preserved_buffers(module: nn.Module) -> Iterator[None]:
+    """Restores every buffer (BatchNorm running statistics) and the train/eval modes afterwards."""
+    saved = {name: b.detach().clone() for name, b in module.named_buffers()}
+    modes = {name: m.training for name, m in module.named_modules()}
+    try:
+        yield
+    finally:
+        with torch.no_grad():
+            for name, b in module.named_buffers():
+                b.copy_(saved[name])
+        for name, m in module.named_modules():
+            m.train(modes[name])
+
+
+@torch.no_grad()
+def label_means_by_mode(loss, tensordict, features=None) -> dict:
+    """Mean ``F_s`` (and ``F_f``) per buffer in both BatchNorm modes, and their largest gap.
+
+    ``eval``: running statistics, the mode :class:`~torchrl_diffil.transforms.DIFFILReward`
+    computes rewards in. ``train``: statistics of the batch, the mode the losses train the
+    label nets in (all four buffers in one call, as :class:`DIFFILLoss` does). Also the mean
+    label product ``F_s·F_f`` of each buffer in each mode (the quantity inside the reward).
+
+    Args:
+        loss: a :class:`~torchrl_diffil.objectives.DIFFILLoss`.
+        tensordict: one model batch (a sub-tensordict per buffer, as the loss takes).
+        features: ``loss.encode(tensordict)`` if already computed (one encoder pass serves
+            every diagnostic of the batch).
+    """
+    models = loss.models
+    out: dict[str, float] = {}
+    with _preserved_buffers(models):
+        models.eval()  # the encoder has no BatchNorm: its features do not depend on the mode
+        feats = loss.encode(tensordict) if features is None else features
+        nets = [("seq", models.label_seq, feats.seq)]
+        if loss.use_frame_label:
+            nets.append(("frame", models.label_frame, feats.frame))
+        gap = 0.0
+        for mode in ("eval", "train"):
+            product = None
+            for name, net, z in nets:
+                net.train(mode == "train")
+                p = torch.sigmoid(net(z.float())).flatten()
+                product = p if product is None else product * p
+                for buffer, pb in zip(BUFFER_NAMES, p.split(feats.sizes)):
+                    out[f"labels/{name}_{buffer}_{mode}"] = float(pb.mean())
+            for buffer, pb in zip(BUFFER_NAMES, product.split(feats.sizes)):
+                out[f"labels/product_{buffer}_{mode}"] = float(pb.mean())
+        for key, v in list(out.items()):
+            if key.endswith("_eval"):
+                gap = max(gap, abs(v - out[key[: -len("_eval")] + "_train"]))
+        out["labels/max_mode_gap"] = gap
+    return out
+
+
+@torch.no_grad()
+def feature_scale(loss, tensordict, features=None) -> dict:
+    """Spread of the encoder's features and the gap between the domains' means, per feature kind.
+
+    ``features/<kind>_std``: mean over dimensions of the batch standard deviation of the four
+    buffers' features together (what the critics' input BatchNorm divides by in training mode);
+    ``features/<kind>_norm``: their mean L2 norm; ``features/<kind>_gap_se_tl``: the distance
+    between the ``B^SE`` and ``B^TL`` feature means in units of that spread;
+    ``features/<kind>_var_min``: the smallest per-dimension batch variance (biased, as BatchNorm
+    normalises with), the one the BatchNorm eps could matter for (torch 1e-5, Keras 1e-3). A spread that shrinks
+    while the gap holds makes the BatchNorm'd critics steeper in the raw features, which is one
+    reading of a gradient penalty that creeps up before a critic diverges (docs/stability.md).
+    ``features``: ``loss.encode(tensordict)`` if already computed.
+    """
+    models = loss.models
+    feats = features
+    if feats is None:
+        with _preserved_buffers(models):
+            models.eval()  # the encoder has no BatchNorm: its features do not depend on the mode
+            feats = loss.encode(tensordict)
+    out = {}
+    names = list(BUFFER_NAMES)
+    for kind, z in (("frame", feats.frame.float()), ("seq", feats.seq.float())):
+        std = z.std(dim=0).mean().clamp_min(1e-12)
+        parts = dict(zip(names, z.split(feats.sizes)))
+        gap = (parts["source_expert"].mean(0) - parts["target_learner"].mean(0)).norm()
+        out[f"features/{kind}_std"] = float(std)
+        out[f"features/{kind}_norm"] = float(z.norm(dim=-1).mean())
+        out[f"features/{kind}_gap_se_tl"] = float(gap / std)
+        out[f"features/{kind}_var_min"] = float(z.var(dim=0, unbiased=False).min())
+    return out
+
+
+def encoder_gradient_norms(loss, tensordict) -> dict:
+    """L2 norm of the gradient each encoder-side loss term sends into the encoder's weights.
+
+    One batch, each ``loss_*`` term of :meth:`DIFFILLoss.generator_loss` differentiated on its
+    own (the frame label term is absent: it trains ``F_f`` on stop-gradient features). Shows
+    which terms actually shape the features. Models, BatchNorm statistics and gradients are
+    left as they were.
+    """
+    models = loss.models
+    params = [p for p in models.encoder.parameters() if p.requires_grad]
+    out = {}
+    with _preserved_buffers(models):
+        models.train()
+        terms = loss.generator_loss(tensordict)
+        names = [k for k, v in terms.items() if k.startswith("loss_") and v.requires_grad]
+        for i, key in enumerate(names):
+            grads = torch.autograd.grad(terms[key], params, retain_graph=i < len(names) - 1, allow_unused=True)
+            if all(g is None for g in grads):  # a term that does not reach the encoder at all
+                continue
+            sq = sum(float(g.float().pow(2).sum()) for g in grads if g is not None)
+            out[f"grad_encoder/{key[len('loss_'):]}"] = math.sqrt(sq)
+    return out
