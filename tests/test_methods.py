@@ -142,3 +142,25 @@ def test_the_recipe_loop_reproduces_the_pinned_fixed_seed_run(tmp_path, data_dir
     for got, ref in zip(metrics["history"], pinned["history"], strict=True):
         for key, value in ref.items():
             assert got[key] == pytest.approx(value, rel=1e-3, abs=1e-4), key
+
+
+def test_the_comparison_losses_declare_the_reward_protocol():
+    """TPIL, DeGAIL and D3IL expose their reward as ``RewardSource``; ``SequenceReward.from_loss``
+    refuses anything else by naming what it lacks."""
+    from torchrl_diffil.objectives import RewardSource
+    from torchrl_diffil.objectives.d3il import D3ILLoss
+    from torchrl_diffil.objectives.degail import DeGAILLoss
+    from torchrl_diffil.objectives.tpil import TPILLoss
+    from torchrl_diffil.transforms import SequenceReward
+
+    for cls in (TPILLoss, DeGAILLoss, D3ILLoss):
+        for member in ("reward_encoder", "reward_modules", "reward_head", "reward_range"):
+            assert hasattr(cls, member), (cls.__name__, member)
+
+    class NotALoss:
+        reward_head = staticmethod(lambda z: z)
+
+    assert not isinstance(NotALoss(), RewardSource)
+    with pytest.raises(TypeError, match="NotALoss is not a RewardSource: it lacks reward_encoder, reward_modules, "
+                                        "reward_range"):
+        SequenceReward.from_loss(NotALoss())

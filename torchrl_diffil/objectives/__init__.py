@@ -1,7 +1,7 @@
 """Objectives: the DIFF-IL model losses of paper §4 / Appendix A.1 and the reward of Eq. (A.6),
 and the loss modules of the comparison methods (TPIL, DeGAIL, D3IL, GWIL)."""
 from .methods import BASELINE_NAMES, METHOD_NAMES, METHODS, MethodSpec, method_label
-from .common import BUFFER_NAMES, BufferBatchLoss
+from .common import BUFFER_NAMES, BufferBatchLoss, RewardSource
 from .diffil import (
     diffil_reward,
     DIFFILLoss,
@@ -29,6 +29,7 @@ __all__ = [
     "DIFFILLoss",
     "BUFFER_NAMES",
     "BufferBatchLoss",
+    "RewardSource",
     "METHODS",
     "METHOD_NAMES",
     "BASELINE_NAMES",

@@ -1,16 +1,41 @@
 """What every loss module of this package shares: the four buffers' names, the key plumbing
-of a TorchRL ``LossModule`` that reads a batch with one sub-tensordict per buffer, and the
-GAIL discriminator reward that DeGAIL and D3IL both take from their code."""
+of a TorchRL ``LossModule`` that reads a batch with one sub-tensordict per buffer, the reward
+protocol of the comparison methods' losses, and the GAIL discriminator reward that DeGAIL and
+D3IL both take from their code."""
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import torch
 from tensordict.utils import NestedKey, unravel_key
+from torch import nn
 from torchrl.objectives.common import LossModule
 
-__all__ = ["BUFFER_NAMES", "BufferBatchLoss", "GAIL_REWARD_FORMS", "gail_reward", "gail_reward_range"]
+__all__ = ["BUFFER_NAMES", "BufferBatchLoss", "GAIL_REWARD_FORMS", "gail_reward", "gail_reward_range",
+           "RewardSource"]
+
+
+@runtime_checkable
+class RewardSource(Protocol):
+    """What a loss module with a per-row learned reward exposes (TPIL, DeGAIL, D3IL), and
+    :meth:`~torchrl_diffil.transforms.SequenceReward.from_loss` and the learners read: the
+    per-frame encoder the reward looks through, the head from a sequence of frame features to
+    the reward, the networks that head uses, and the reward's bounds (``None``: unbounded), which
+    the health check's saturation flags need. DIFF-IL's reward has its own transform
+    (:class:`~torchrl_diffil.transforms.DIFFILReward`) over its models."""
+
+    @property
+    def reward_encoder(self) -> nn.Module: ...
+
+    @property
+    def reward_modules(self) -> list[nn.Module]: ...
+
+    def reward_head(self, seq_features: torch.Tensor) -> torch.Tensor: ...
+
+    @property
+    def reward_range(self) -> tuple[float, float] | None: ...
 
 #: the four buffers of paper Appendix B.1, in the order every batch and table uses:
 #: ``B^SE``, ``B^SR`` (source expert / random), ``B^TR``, ``B^TL`` (target random / learner)

@@ -123,8 +123,14 @@ def train_sac_expert(cfg: ExpertConfig, logger=None, resume: bool = True, progre
                     "history": torch.tensor([[h["steps"], h["mean"], h["std"]] for h in state["history"]]),
                 }, ckpt_path)
                 atomic_save(actor.state_dict(), out / "actor.pt")
+                _write_summary(cfg, state, out)  # the curve so far, readable while the run goes on
         collector.shutdown()
         bar.close()
+    return _write_summary(cfg, state, out)
+
+
+def _write_summary(cfg: ExpertConfig, state: dict, out: Path) -> dict:
+    """``training.json``: how the expert was trained and its evaluation curve so far."""
     summary = {"config": asdict(cfg), "kind": "sac", "steps": state["steps"], "updates": state["updates"],
                "wall_time_s": state["wall"], "history": state["history"]}
     (out / "training.json").write_text(json.dumps(summary, indent=2))

@@ -29,6 +29,7 @@ from torchrl.envs.transforms import Transform
 
 from ..modules.networks import concat_sequence_features, DIFFILModels, Encoder, LabelNet
 from ..modules.reward import diffil_reward
+from ..objectives.common import RewardSource
 
 __all__ = ["SequenceReward", "DIFFILReward", "relabel_rewards_from_features"]
 
@@ -166,10 +167,15 @@ class SequenceReward(Transform):
         self._head_modules = list(modules)
 
     @classmethod
-    def from_loss(cls, loss, **kwargs) -> SequenceReward:
-        """The reward of a comparison method's loss module: its ``reward_encoder`` (per-frame
+    def from_loss(cls, loss: RewardSource, **kwargs) -> SequenceReward:
+        """The reward of a comparison method's loss module (a
+        :class:`~torchrl_diffil.objectives.RewardSource`): its ``reward_encoder`` (per-frame
         encoder), ``reward_head`` (sequence features -> reward) and ``reward_modules`` (the
         networks the head uses). The networks are shared, not copied."""
+        if not isinstance(loss, RewardSource):
+            missing = [k for k in ("reward_encoder", "reward_modules", "reward_head", "reward_range")
+                       if not hasattr(loss, k)]
+            raise TypeError(f"{type(loss).__name__} is not a RewardSource: it lacks {', '.join(missing)}")
         return cls(loss.reward_encoder, loss.reward_head, modules=loss.reward_modules, **kwargs)
 
     # --- the computation -------------------------------------------------------------------
