@@ -12,7 +12,6 @@ from _tiny import tiny_config
 from torchrl_diffil.data import FrameBuffer, TRANSITION_KEYS
 from torchrl_diffil.objectives.gwil import (
     GWILLoss,
-    GWILReward,
     gromov_wasserstein_coupling,
     gw_rewards_from_coupling,
     normalized_distance_matrix,
@@ -20,6 +19,7 @@ from torchrl_diffil.objectives.gwil import (
     state_action_points,
 )
 from torchrl_diffil.trainers.config import DIFFILRunConfig
+from torchrl_diffil.transforms import GWILReward
 from torchrl_diffil.trainers.learners import GWILConfig, GWILLearner
 from torchrl_diffil.trainers.learners.gwil import episode_segments
 
@@ -120,15 +120,14 @@ def test_reward_transform_writes_each_trajectory_reward():
     obs, act = _circle(25)
     loss = GWILLoss(obs, act)
     td = TensorDict(observation=torch.randn(3, 12, 5), action=torch.randn(3, 12, 1), batch_size=[3, 12])
-    reward = loss.reward_transform()
-    assert isinstance(reward, GWILReward)
+    reward = GWILReward(loss)
     out = reward(td.clone())
     assert out["next", "reward"].shape == (3, 12, 1) and out["next", "reward"].dtype == torch.float32
     for b in range(3):
         torch.testing.assert_close(out["next", "reward"][b, :, 0],
                                    loss.trajectory_rewards(td["observation"][b], td["action"][b]).float())
     loss.set_keys(reward="gw_reward")
-    assert ("next", "gw_reward") in loss.reward_transform()(td.clone()).keys(True)
+    assert ("next", "gw_reward") in GWILReward(loss)(td.clone()).keys(True)
     with pytest.raises(RuntimeError, match="whole trajectories"):
         reward._step(td[:, 0], td[:, 0])
 
@@ -194,7 +193,7 @@ def test_learner_rewards_are_per_episode_gw_rewards_standardised():
         buf.extend(ep)
     rewards = learner.rewards(buf, None)
     assert rewards.shape == (29, 1) and rewards.dtype == torch.float32 and torch.isfinite(rewards).all()
-    transform = learner.loss.reward_transform()
+    transform = GWILReward(learner.loss)
     raw = torch.cat([transform(TensorDict(observation=ep["observation"], action=ep["action"],
                                           batch_size=ep.batch_size))["next", "reward"] for ep in eps]).double()
     torch.testing.assert_close(rewards, standardize_rewards(raw, 1e-5).float())

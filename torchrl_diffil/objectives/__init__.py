@@ -17,7 +17,7 @@ from .diffil import (
 )
 from .d3il import D3ILLoss
 from .degail import DeGAILLoss
-from .gwil import GWILLoss, GWILReward
+from .gwil import GWILLoss
 from .tpil import TPILLoss
 
 __all__ = [
@@ -25,7 +25,6 @@ __all__ = [
     "DeGAILLoss",
     "D3ILLoss",
     "GWILLoss",
-    "GWILReward",
     "DIFFILLoss",
     "BUFFER_NAMES",
     "BufferBatchLoss",

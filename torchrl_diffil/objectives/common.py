@@ -13,7 +13,7 @@ from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.objectives.common import LossModule
 
-__all__ = ["BUFFER_NAMES", "BufferBatchLoss", "GAIL_REWARD_FORMS", "gail_reward", "gail_reward_range",
+__all__ = ["BUFFER_NAMES", "KeyedLoss", "BufferBatchLoss", "GAIL_REWARD_FORMS", "gail_reward", "gail_reward_range",
            "RewardSource"]
 
 
@@ -74,64 +74,20 @@ def gail_reward_range(form: str, eps: float = 1e-7) -> tuple[float, float]:
     return {"mixed": (-top, top), "positive": (0.0, top), "negative": (-top, 0.0)}[form]
 
 
-class BufferBatchLoss(LossModule):
-    """A ``LossModule`` whose input is a batch of sub-tensordicts, one per buffer.
+class KeyedLoss(LossModule):
+    """A ``LossModule`` with no value estimator whose ``in_keys`` / ``out_keys`` follow its
+    :class:`_AcceptedKeys`: subclasses define :meth:`_default_in_keys` and
+    :meth:`_default_out_keys`; :meth:`set_keys` renames keys (``None`` restores one default; no
+    argument restores them all) and recomputes ``in_keys``."""
 
-    :class:`_AcceptedKeys` names the four sub-tensordicts and the ``pixels_seq`` entry inside
-    each (a subclass reading more entries extends it); subclasses define
-    :meth:`_default_out_keys`; by default :attr:`in_keys` are each buffer's ``pixels_seq``. :meth:`set_keys` renames keys
-    (``None`` restores one default; no argument restores them all) and recomputes ``in_keys``.
-    """
-
-    @dataclass
-    class _AcceptedKeys:
-        """Configurable tensordict keys (a subclass that reads more entries extends this class).
-
-        Attributes:
-            source_expert (NestedKey): sub-tensordict of ``B^SE`` samples. Defaults to ``"source_expert"``.
-            source_random (NestedKey): sub-tensordict of ``B^SR`` samples. Defaults to ``"source_random"``.
-            target_random (NestedKey): sub-tensordict of ``B^TR`` samples. Defaults to ``"target_random"``.
-            target_learner (NestedKey): sub-tensordict of ``B^TL`` samples. Defaults to ``"target_learner"``.
-            pixels_seq (NestedKey): uint8 frame sequence ``[B, L, 3, H, W]`` inside each
-                sub-tensordict. Defaults to ``"pixels_seq"``.
-        """
-
-        source_expert: NestedKey = "source_expert"
-        source_random: NestedKey = "source_random"
-        target_random: NestedKey = "target_random"
-        target_learner: NestedKey = "target_learner"
-        pixels_seq: NestedKey = "pixels_seq"
-
-    default_keys = _AcceptedKeys
     _in_keys = None
     _out_keys = None
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator
 
-    def buffer_key(self, buffer: str, entry: str = "pixels_seq") -> NestedKey:
-        """The nested key of ``entry`` in ``buffer``'s sub-tensordict, as renamed by :meth:`set_keys`."""
-        keys = self.tensor_keys
-        return unravel_key((getattr(keys, buffer), getattr(keys, entry)))
-
-    def buffer_sequences(self, tensordict, expected: tuple[int, ...], buffers=BUFFER_NAMES) -> dict:
-        """Each buffer's ``pixels_seq`` flattened to ``[n, *expected]`` (``expected``: ``(L, 3,
-        H, W)``), in ``buffers`` order; a missing entry is a ``KeyError`` and a wrong shape a
-        ``ValueError``, each naming the buffer and the key."""
-        out = {}
-        for buffer in buffers:
-            key = self.buffer_key(buffer)
-            pixels_seq = tensordict.get(key, None)
-            if pixels_seq is None:
-                raise KeyError(f"{buffer}: the batch has no {key!r} entry (keys renamed with set_keys?).")
-            if pixels_seq.ndim < 5 or tuple(pixels_seq.shape[-4:]) != tuple(expected):
-                raise ValueError(f"{buffer}: expected {self.tensor_keys.pixels_seq!r} of shape "
-                                 f"[..., {', '.join(map(str, expected))}], got {list(pixels_seq.shape)}.")
-            out[buffer] = pixels_seq.reshape(-1, *expected)
-        return out
-
     def _default_in_keys(self) -> list[NestedKey]:
-        return [self.buffer_key(b) for b in BUFFER_NAMES]
+        raise NotImplementedError
 
     def _default_out_keys(self) -> list[str]:
         raise NotImplementedError
@@ -163,3 +119,57 @@ class BufferBatchLoss(LossModule):
             kwargs = dict.fromkeys(self._AcceptedKeys.__dataclass_fields__)
         super().set_keys(**kwargs)
         self._in_keys = None
+
+
+class BufferBatchLoss(KeyedLoss):
+    """A :class:`KeyedLoss` whose input is a batch of sub-tensordicts, one per buffer.
+
+    :class:`_AcceptedKeys` names the four sub-tensordicts and the ``pixels_seq`` entry inside
+    each (a subclass reading more entries extends it); subclasses define
+    :meth:`_default_out_keys`; by default :attr:`in_keys` are each buffer's ``pixels_seq``.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys (a subclass that reads more entries extends this class).
+
+        Attributes:
+            source_expert (NestedKey): sub-tensordict of ``B^SE`` samples. Defaults to ``"source_expert"``.
+            source_random (NestedKey): sub-tensordict of ``B^SR`` samples. Defaults to ``"source_random"``.
+            target_random (NestedKey): sub-tensordict of ``B^TR`` samples. Defaults to ``"target_random"``.
+            target_learner (NestedKey): sub-tensordict of ``B^TL`` samples. Defaults to ``"target_learner"``.
+            pixels_seq (NestedKey): uint8 frame sequence ``[B, L, 3, H, W]`` inside each
+                sub-tensordict. Defaults to ``"pixels_seq"``.
+        """
+
+        source_expert: NestedKey = "source_expert"
+        source_random: NestedKey = "source_random"
+        target_random: NestedKey = "target_random"
+        target_learner: NestedKey = "target_learner"
+        pixels_seq: NestedKey = "pixels_seq"
+
+    default_keys = _AcceptedKeys
+
+    def buffer_key(self, buffer: str, entry: str = "pixels_seq") -> NestedKey:
+        """The nested key of ``entry`` in ``buffer``'s sub-tensordict, as renamed by :meth:`set_keys`."""
+        keys = self.tensor_keys
+        return unravel_key((getattr(keys, buffer), getattr(keys, entry)))
+
+    def buffer_sequences(self, tensordict, expected: tuple[int, ...], buffers=BUFFER_NAMES) -> dict:
+        """Each buffer's ``pixels_seq`` flattened to ``[n, *expected]`` (``expected``: ``(L, 3,
+        H, W)``), in ``buffers`` order; a missing entry is a ``KeyError`` and a wrong shape a
+        ``ValueError``, each naming the buffer and the key."""
+        out = {}
+        for buffer in buffers:
+            key = self.buffer_key(buffer)
+            pixels_seq = tensordict.get(key, None)
+            if pixels_seq is None:
+                raise KeyError(f"{buffer}: the batch has no {key!r} entry (keys renamed with set_keys?).")
+            if pixels_seq.ndim < 5 or tuple(pixels_seq.shape[-4:]) != tuple(expected):
+                raise ValueError(f"{buffer}: expected {self.tensor_keys.pixels_seq!r} of shape "
+                                 f"[..., {', '.join(map(str, expected))}], got {list(pixels_seq.shape)}.")
+            out[buffer] = pixels_seq.reshape(-1, *expected)
+        return out
+
+    def _default_in_keys(self) -> list[NestedKey]:
+        return [self.buffer_key(b) for b in BUFFER_NAMES]

@@ -25,7 +25,7 @@ standardised reward (``gw_normalize``, ``sample``)      :func:`standardize_rewar
 
 :class:`GWILLoss` holds the expert trajectory and the solver settings and scores whole
 trajectories (``loss_gw``: the GW distance GWIL's policy minimises; nothing is differentiable,
-the policy improves through RL on the reward); :class:`GWILReward` is the TorchRL
+the policy improves through RL on the reward); :class:`~torchrl_diffil.transforms.GWILReward` (in the transforms layer) is the TorchRL
 :class:`~torchrl.envs.Transform` a user reuses: it writes the GWIL reward of every step of a
 trajectory tensordict (e.g. an ``env.rollout`` output).
 """
@@ -36,13 +36,11 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.envs.transforms import Transform
 
-from .common import BufferBatchLoss
+from .common import KeyedLoss
 
 __all__ = [
     "GWILLoss",
-    "GWILReward",
     "state_action_points",
     "normalized_distance_matrix",
     "gromov_wasserstein_coupling",
@@ -137,7 +135,7 @@ def standardize_rewards(rewards: torch.Tensor, eps: float = 1e-5) -> torch.Tenso
 # -----------------------------------------------------------------------------------------
 # The loss module and the reward transform
 # -----------------------------------------------------------------------------------------
-class GWILLoss(BufferBatchLoss):
+class GWILLoss(KeyedLoss):
     """GWIL's comparison of trajectories with one expert trajectory (no networks).
 
     Holds the expert trajectory (its points and normalised distance matrix, computed once) and
@@ -145,7 +143,7 @@ class GWILLoss(BufferBatchLoss):
     ``r_GW`` of one agent trajectory and :meth:`forward` the GW distance ``loss_gw`` of a
     batch of trajectories: the quantity GWIL's policy minimises. It is not differentiable
     (GWIL optimises it by RL on ``r_GW``, not by gradients), so it has no parameters and its
-    outputs carry no graph. :meth:`reward_transform` returns the :class:`GWILReward` that
+    outputs carry no graph. :class:`~torchrl_diffil.transforms.GWILReward` (a TorchRL transform)
     writes ``r_GW`` into trajectory tensordicts.
 
     State-based: GWIL reads true states, never pixels (the DIFF-IL paper runs it as the
@@ -183,8 +181,8 @@ class GWILLoss(BufferBatchLoss):
         >>> out = loss_fn(agent)
         >>> sorted(out.keys()), out["loss_gw"].requires_grad
         (['gw_reward_mean', 'loss_gw'], False)
-        >>> reward = loss_fn.reward_transform()  # writes ("next", "reward") of every step
-        >>> reward(agent)["next", "reward"].shape
+        >>> from torchrl_diffil.transforms import GWILReward
+        >>> GWILReward(loss_fn)(agent)["next", "reward"].shape  # writes ("next", "reward") of every step
         torch.Size([50, 1])
         >>> loss_fn.set_keys(observation="state")  # read "state" instead of "observation"
         >>> loss_fn.in_keys
@@ -201,7 +199,7 @@ class GWILLoss(BufferBatchLoss):
         Attributes:
             observation (NestedKey): the agent's true state ``s_t``. Defaults to ``"observation"``.
             action (NestedKey): the agent's action ``a_t``. Defaults to ``"action"``.
-            reward (NestedKey): where :class:`GWILReward` writes ``r_GW`` (inside ``"next"``).
+            reward (NestedKey): where :class:`~torchrl_diffil.transforms.GWILReward` writes ``r_GW`` (inside ``"next"``).
                 Defaults to ``"reward"``.
         """
 
@@ -270,48 +268,3 @@ class GWILLoss(BufferBatchLoss):
         rewards = self.batch_rewards(tensordict)
         return TensorDict({"loss_gw": -rewards.sum(-1).mean().float(), "gw_reward_mean": rewards.mean().float()},
                           batch_size=[])
-
-    def reward_transform(self) -> GWILReward:
-        """The :class:`GWILReward` transform of this loss (same expert, solver and keys)."""
-        return GWILReward(self)
-
-
-class GWILReward(Transform):
-    """Writes GWIL's pseudo-reward ``r_GW`` of every step of whole trajectories.
-
-    ``forward(td)`` on a tensordict ``[..., T]`` (time last, one trajectory per leading index:
-    an ``env.rollout`` output, a collector batch split into episodes) reads the loss's
-    ``observation`` / ``action`` keys and writes ``("next", reward)`` ``[..., T, 1]``
-    (float32). The reward of a step depends on the whole trajectory it belongs to, so there is
-    no per-step (``TransformedEnv``) use, and a batch of unrelated sampled transitions is no
-    trajectory: score stored episodes once and keep their rewards, as
-    :class:`~torchrl_diffil.trainers.learners.GWILLearner` does for ``B^TL``.
-
-    Args:
-        loss (GWILLoss): the expert trajectory, the solver settings and the keys.
-
-    Examples:
-        >>> import torch
-        >>> from tensordict import TensorDict
-        >>> from torchrl_diffil.objectives.gwil import GWILLoss, GWILReward
-        >>> loss_fn = GWILLoss(torch.randn(20, 3), torch.randn(20, 1))
-        >>> trajectories = TensorDict(observation=torch.randn(2, 30, 5), action=torch.randn(2, 30, 1),
-        ...                           batch_size=[2, 30])
-        >>> GWILReward(loss_fn)(trajectories)["next", "reward"].shape
-        torch.Size([2, 30, 1])
-    """
-
-    def __init__(self, loss: GWILLoss) -> None:
-        super().__init__(in_keys=list(loss.in_keys), out_keys=[("next", loss.tensor_keys.reward)])
-        self.loss = loss
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        rewards = self.loss.batch_rewards(tensordict)
-        tensordict.set(self.out_keys[0], rewards.unsqueeze(-1).float())
-        return tensordict
-
-    def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        return self.forward(tensordict)
-
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        raise RuntimeError("GWILReward scores whole trajectories: apply it to a rollout, not inside an env.")

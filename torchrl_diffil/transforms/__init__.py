@@ -3,4 +3,4 @@ from .pixels import SEQ_LEN, MujocoRender, frame_sequence, frame_sequence_transf
 from .shifts import (ColourPermute, ColourTint, DistractorPatches, GaussianNoise, PixelShift,  # noqa: F401
                      canonical_shifts, shift_transforms)
 from .reward import DIFFILReward, relabel_rewards_from_features, SequenceReward  # noqa
-from ..objectives.gwil import GWILReward  # noqa: F401  (its home is the GWIL objective: it needs whole trajectories)
+from .gwil import GWILReward  # noqa: F401
