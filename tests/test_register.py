@@ -328,3 +328,30 @@ def test_a_camera_that_tracks_a_body_keeps_it_centred():
     fixed, tracked = cart_column("cs_fixed"), cart_column("cs")
     assert fixed[2] - fixed[0] > 30  # the fixed camera sees the cart move across the frame
     assert max(tracked) - min(tracked) < 2 and abs(tracked[1] - 31.5) < 3
+
+
+def test_the_default_camera_frames_the_bodies_not_the_floor():
+    """A registered env without a camera of its own is framed by its bodies: gymnasium's
+    Swimmer-v5 (a 40 m floor plane, a 3 m swimmer) fills most of a 64 px frame's width, where
+    MuJoCo's own default (which frames the floor's extent) drew it 1-2 px tall."""
+    import math
+
+    import mujoco
+    import numpy as np
+
+    from torchrl_diffil.envs import DEFAULT_CAMERA_REVISION, GymnasiumTask
+
+    backend = GymnasiumTask("Swimmer-v5")()
+    cam, model = backend.camera, backend.model
+    # the swimmer's three 1 m segments lie along x around the origin: the view's centre and scale
+    assert np.allclose(cam.lookat, (0.0, 0.0, 0.0), atol=0.05)
+    fov_height = 2 * cam.distance * math.tan(math.radians(model.vis.global_.fovy) / 2)
+    assert 3.0 < fov_height < 6.0 < float(model.stat.extent)
+    backend.reset(0)
+    renderer = mujoco.Renderer(model, 64, 64)
+    renderer.update_scene(backend.data, camera=cam.make(model))
+    img = renderer.render().astype(int)
+    body = (img[..., 0] - img[..., 2]) > 60  # the swimmer is orange, the floor black / pale green
+    cols = np.flatnonzero(body.any(0))
+    assert cols.size and cols.max() - cols.min() >= 40  # spans most of the 64 px width
+    assert DEFAULT_CAMERA_REVISION >= 2

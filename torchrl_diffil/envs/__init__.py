@@ -8,7 +8,7 @@ from .registry import (  # noqa: F401
     registered_expert, render_revision, same_rendering, unregister_env,
 )
 from .backends import (  # noqa: F401
-    REACHER_TARGETS, Camera, DMControlTask, GymnasiumTask, PhysicsInstability, default_camera, reacher_mjcf,
+    DEFAULT_CAMERA_REVISION, REACHER_TARGETS, Camera, DMControlTask, GymnasiumTask, PhysicsInstability, default_camera, reacher_mjcf,
 )
 from .core import MujocoTaskEnv  # noqa: F401
 from .specs import (  # noqa: F401

@@ -23,7 +23,8 @@ import numpy as np
 from ..transforms.pixels import tracked_body
 
 __all__ = ["Camera", "Backend", "DMCBackend", "GymBackend", "ReacherBackend", "reacher_mjcf",
-           "REACHER_TARGETS", "PhysicsInstability", "DMControlTask", "GymnasiumTask", "default_camera"]
+           "REACHER_TARGETS", "PhysicsInstability", "DMControlTask", "GymnasiumTask", "default_camera",
+           "DEFAULT_CAMERA_REVISION"]
 
 
 class PhysicsInstability(RuntimeError):
@@ -195,12 +196,33 @@ class GymBackend(Backend):
 
 
 # --------------------------------------------------------------------------- descriptions
-def default_camera(model: mujoco.MjModel) -> Camera:
-    """MuJoCo's default free camera of ``model`` (``mjv_defaultFreeCamera``): looking at the
-    model's centre from 1.5 times its extent, at the model's ``visual/global`` azimuth and
-    elevation. Fixed in the world, like every :class:`Camera`."""
-    return Camera(lookat=tuple(float(x) for x in model.stat.center), distance=1.5 * float(model.stat.extent),
-                  azimuth=float(model.vis.global_.azimuth), elevation=float(model.vis.global_.elevation))
+#: raised when :func:`default_camera` changes what it frames: a registered env without a camera
+#: of its own is described with it (``registered_description``), so its datasets are rebuilt
+DEFAULT_CAMERA_REVISION = 2
+
+
+def default_camera(model: mujoco.MjModel, margin: float = 1.4) -> Camera:
+    """A fixed free camera that frames the model's bodies at their initial pose: it looks at the
+    centre of the box around every geom but planes (a floor would set the scale: a gymnasium
+    ``Swimmer-v5`` drew as a 1-2 px line on a checkerboard under MuJoCo's own default,
+    ``mjv_defaultFreeCamera``, which frames ``stat.extent``), from the distance at which the
+    box's largest side fills ``1 / margin`` of the vertical field of view, at the model's
+    ``visual/global`` azimuth and elevation. A model of planes alone gets MuJoCo's default."""
+    import math
+
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    solid = [i for i in range(model.ngeom) if model.geom_type[i] != mujoco.mjtGeom.mjGEOM_PLANE]
+    azimuth, elevation = float(model.vis.global_.azimuth), float(model.vis.global_.elevation)
+    if not solid:
+        return Camera(lookat=tuple(float(x) for x in model.stat.center), distance=1.5 * float(model.stat.extent),
+                      azimuth=azimuth, elevation=elevation)
+    pos, radius = data.geom_xpos[solid], model.geom_rbound[solid][:, None]
+    low, high = (pos - radius).min(0), (pos + radius).max(0)
+    span = float((high - low).max())
+    fovy = math.radians(float(model.vis.global_.fovy))
+    return Camera(lookat=tuple(float(x) for x in (low + high) / 2),
+                  distance=margin * span / (2 * math.tan(fovy / 2)), azimuth=azimuth, elevation=elevation)
 
 
 def _camera_of(camera: Camera | None, model: mujoco.MjModel) -> Camera:

@@ -54,7 +54,8 @@ from torchrl.envs import Compose, StepCounter, Transform, TransformedEnv
 
 from ..transforms.pixels import SEQ_LEN, MujocoRender, frame_sequence_transforms
 from ..transforms.shifts import shift_transforms
-from .backends import Backend, Camera, DMCBackend, DMControlTask, GymBackend, GymnasiumTask, ReacherBackend
+from .backends import (DEFAULT_CAMERA_REVISION, Backend, Camera, DMCBackend, DMControlTask, GymBackend, GymnasiumTask,
+                       ReacherBackend)
 from .core import MujocoTaskEnv
 from .specs import ENV_SPECS, FAMILIES, PAPER_ENV_IDS, EnvSpec, check_env_id
 
@@ -281,6 +282,8 @@ def registered_description(env_id: str) -> str | None:
         return None
     backend = reg.backend
     text = repr(backend) if dataclasses.is_dataclass(backend) else getattr(backend, "__qualname__", type(backend).__name__)
+    if dataclasses.is_dataclass(backend) and getattr(backend, "camera", False) is None:
+        text += f"; default camera revision {DEFAULT_CAMERA_REVISION}"  # what camera=None renders changed
     return f"{reg.spec!r}; {text}"
 
 
@@ -350,7 +353,7 @@ def backend_from_description(description: Mapping) -> DMControlTask | GymnasiumT
     ``dm_control: {domain, task}`` or ``gymnasium: {id, kwargs}`` (exactly one), with the
     optional ``camera`` (``{lookat, distance, azimuth, elevation}`` of a fixed free camera, plus
     ``track_body`` for one whose lookat x follows a body, or ``{name}`` of a model camera;
-    default: the model's default free camera) and
+    default: :func:`~torchrl_diffil.envs.default_camera`, framing the model's bodies) and
     ``visual_radii`` (geom name -> rendering radius). Other keys of ``description`` are
     ignored. Raises :class:`EnvRegistrationError` naming the key.
 
