@@ -22,7 +22,7 @@ from pathlib import Path
 
 from torchrl_diffil.runtime import machine_info, use_recipe_defaults
 
-use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
+use_recipe_defaults()  # MUJOCO_GL=egl, LP_NUM_THREADS=0, before mujoco is imported
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from torchrl_diffil.runtime import machine_info, use_recipe_defaults  # noqa: E402
 
-use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
+use_recipe_defaults()  # MUJOCO_GL=egl, LP_NUM_THREADS=0, before mujoco is imported
 import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 

@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a clone
 
 from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
 
-use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
+use_recipe_defaults()  # MUJOCO_GL=egl, LP_NUM_THREADS=0, before mujoco is imported
 from torchrl_diffil.trainers.config import DIFFILRunConfig  # noqa: E402
 
 ConfigStore.instance().store(name="diffil_schema", node=DIFFILRunConfig)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from torchrl_diffil.runtime import use_recipe_defaults
 
-use_recipe_defaults()  # MUJOCO_GL, LP_NUM_THREADS and the from_any fast path, before mujoco is imported
+use_recipe_defaults()  # MUJOCO_GL=egl, LP_NUM_THREADS=0, before mujoco is imported
 
 import torch  # noqa: E402
 

@@ -12,7 +12,6 @@ RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "diffil.py"
 def _load():
     # the recipe applies its process defaults on import: keep this test process as it is
     environ = dict(os.environ)
-    os.environ["TORCHRL_DIFFIL_FASTPATH"] = "0"
     try:
         spec = importlib.util.spec_from_file_location("diffil_recipe", RECIPE)
         mod = importlib.util.module_from_spec(spec)

@@ -4,7 +4,7 @@ os.environ.setdefault("WANDB_MODE", "offline")
 
 from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
 
-use_recipe_defaults()  # as the recipes run: MUJOCO_GL=egl, LP_NUM_THREADS=0, from_any fast path
+use_recipe_defaults()  # as the recipes run: MUJOCO_GL=egl, LP_NUM_THREADS=0
 
 import pytest  # noqa: E402
 import torch  # noqa: E402

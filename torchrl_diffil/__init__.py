@@ -2,7 +2,7 @@
 
 Importing the package (or any of its subpackages) changes neither ``os.environ`` nor the
 behaviour of torch / tensordict / torchrl. Scripts that want the settings the recipes run
-with (headless ``MUJOCO_GL=egl``, single-threaded software rendering, the tensordict
-``from_any`` fast path) call :func:`torchrl_diffil.runtime.use_recipe_defaults` first.
+with (headless ``MUJOCO_GL=egl``, single-threaded software rendering) call
+:func:`torchrl_diffil.runtime.use_recipe_defaults` first.
 """
 __version__ = "0.1.0"

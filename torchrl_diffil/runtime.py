@@ -9,30 +9,22 @@ their very top::
 
     use_recipe_defaults()  # before anything imports mujoco or dm_control
 
-:func:`use_recipe_defaults` does two things:
+:func:`use_recipe_defaults` sets the rendering variables of :data:`RECIPE_ENVIRON` where the
+user has not set them:
 
-1. It sets the rendering variables of :data:`RECIPE_ENVIRON` where the user has not set them:
+* ``MUJOCO_GL=egl``: headless rendering. MuJoCo and dm_control read ``MUJOCO_GL`` once, when
+  they are first imported, so the call only takes effect for it when made **before** anything
+  imports ``mujoco`` or ``dm_control`` (``torchrl_diffil.envs`` and ``torchrl_diffil.transforms``
+  do). Called later, it warns.
+* ``LP_NUM_THREADS=0``: Mesa's software rasteriser (llvmpipe, what EGL gives on a CPU-only
+  machine) hands every frame to worker threads by default; for the paper's 32-64 px frames the
+  hand-off costs more than the rasterisation, so rendering in the calling thread is faster,
+  gives the same pixels (tested) and leaves the other cores to the learner
+  (docs/measurements.md). GPU drivers ignore it.
 
-   * ``MUJOCO_GL=egl``: headless rendering. MuJoCo and dm_control read ``MUJOCO_GL`` once,
-     when they are first imported, so the call only takes effect for it when made **before**
-     anything imports ``mujoco`` or ``dm_control`` (``torchrl_diffil.envs`` and
-     ``torchrl_diffil.transforms`` do). Called later, it warns.
-   * ``LP_NUM_THREADS=0``: Mesa's software rasteriser (llvmpipe, what EGL gives on a
-     CPU-only machine) hands every frame to worker threads by default; for the paper's
-     32-64 px frames the hand-off costs more than the rasterisation, so rendering in the
-     calling thread is faster, gives the same pixels (tested) and leaves the other cores to
-     the learner (docs/measurements.md). GPU drivers ignore it.
-
-2. It installs the ``from_any`` fast path (:func:`install_fastpath`) unless
-   ``TORCHRL_DIFFIL_FASTPATH=0``. :func:`uninstall_fastpath` undoes it.
-
-The fast path: tensordict's ``TensorDictModule`` wraps every output tensor with
-``TensorDictBase.from_any(tensor)``. For a ``torch.Tensor`` that call returns the tensor
-unchanged, but only after ``importlib.util.find_spec("pandas")``, which scans ``sys.path`` on
-every call when pandas is not installed: a visible share of a small-MLP torchrl SAC update
-(docs/measurements.md). The patched ``from_any`` returns a plain tensor at once and hands
-everything else to the ``from_any`` it replaced, so results are identical (tested); it is a
-process-wide change to tensordict, which is why it is opt-in.
+Nothing is patched into the dependencies, the recipes' processes included: tensordict's
+``from_any`` lookup costs a small-MLP SAC update 4-6 % (about 1 % of an epoch,
+docs/measurements.md), not worth a process-wide patch of tensordict.
 """
 from __future__ import annotations
 
@@ -43,16 +35,11 @@ import warnings
 from dataclasses import dataclass, field
 
 import torch
-from tensordict import TensorDictBase
 
-__all__ = ["use_recipe_defaults", "RecipeDefaults", "RECIPE_ENVIRON", "FASTPATH_VARIABLE",
-           "install_fastpath", "uninstall_fastpath", "fastpath_installed", "machine_info"]
+__all__ = ["use_recipe_defaults", "RecipeDefaults", "RECIPE_ENVIRON", "machine_info"]
 
 #: Variables :func:`use_recipe_defaults` sets where they are unset (see the module docstring).
 RECIPE_ENVIRON: dict[str, str] = {"MUJOCO_GL": "egl", "LP_NUM_THREADS": "0"}
-
-#: Set to ``"0"`` to keep :func:`use_recipe_defaults` from installing the fast path.
-FASTPATH_VARIABLE = "TORCHRL_DIFFIL_FASTPATH"
 
 
 @dataclass(frozen=True)
@@ -61,13 +48,10 @@ class RecipeDefaults:
 
     #: the variables it set (those the user had already set are left alone and not listed)
     environ_set: dict[str, str] = field(default_factory=dict)
-    #: whether the ``from_any`` fast path is active after the call
-    fastpath: bool = False
 
 
 def use_recipe_defaults() -> RecipeDefaults:
-    """Apply the recipes' process settings: :data:`RECIPE_ENVIRON` where unset, and the
-    ``from_any`` fast path unless ``TORCHRL_DIFFIL_FASTPATH=0``.
+    """Apply the recipes' process settings: :data:`RECIPE_ENVIRON` where unset.
 
     Call it first thing, before ``mujoco`` or ``dm_control`` is imported (by
     ``torchrl_diffil.envs`` / ``torchrl_diffil.transforms`` or anything else): ``MUJOCO_GL``
@@ -84,9 +68,7 @@ def use_recipe_defaults() -> RecipeDefaults:
             f"use_recipe_defaults() set MUJOCO_GL=egl after {' and '.join(late)} was imported: it has no effect "
             "on rendering in this process. Call it before importing torchrl_diffil.envs / transforms, mujoco or "
             "dm_control, or set MUJOCO_GL yourself.", RuntimeWarning, stacklevel=2)
-    if os.environ.get(FASTPATH_VARIABLE, "1") != "0":
-        install_fastpath()
-    return RecipeDefaults(environ_set=environ_set, fastpath=fastpath_installed())
+    return RecipeDefaults(environ_set=environ_set)
 
 
 def machine_info() -> dict[str, str | int | None]:
@@ -102,37 +84,3 @@ def machine_info() -> dict[str, str | int | None]:
     return {"platform": platform.platform(), "processor": platform.machine(),
             "cpu": cpu or platform.processor() or None, "cpus": os.cpu_count(),
             "torch_cpu_capability": torch.backends.cpu.get_cpu_capability()}
-
-
-# --------------------------------------------------------------------------- from_any fast path
-_replaced = None  # the ``from_any`` classmethod object install_fastpath() replaced
-
-
-def _fast_from_any(cls, obj, *args, **kwargs):
-    """``TensorDictBase.from_any`` with plain tensors returned at once (torchrl_diffil fast path)."""
-    if isinstance(obj, torch.Tensor) and not args and not kwargs and type(obj).__module__.startswith("torch"):
-        return obj
-    return _replaced.__func__(cls, obj, *args, **kwargs)
-
-
-def fastpath_installed() -> bool:
-    """Whether ``TensorDictBase.from_any`` is currently the fast path."""
-    current = TensorDictBase.__dict__.get("from_any")
-    return isinstance(current, classmethod) and current.__func__ is _fast_from_any
-
-
-def install_fastpath() -> None:
-    """Replace ``TensorDictBase.from_any`` by the fast path (process-wide; idempotent).
-
-    Unlike :func:`use_recipe_defaults` this ignores ``TORCHRL_DIFFIL_FASTPATH``: calling it is
-    the explicit choice."""
-    global _replaced
-    if not fastpath_installed():
-        _replaced = TensorDictBase.__dict__["from_any"]
-        TensorDictBase.from_any = classmethod(_fast_from_any)
-
-
-def uninstall_fastpath() -> None:
-    """Put back the ``from_any`` that :func:`install_fastpath` replaced (no-op when not installed)."""
-    if fastpath_installed():
-        TensorDictBase.from_any = _replaced

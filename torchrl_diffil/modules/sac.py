@@ -96,8 +96,7 @@ class DirectPolicy(TensorDictModuleBase):
     Same role as ``TensorDictModule(module, [in_key], [out_key])`` for per-step policies, but
     it writes the action directly: ``TensorDictModule`` wraps every output with
     ``TensorDict.from_any``, whose ``importlib`` lookup is a sizeable share of a rendered env
-    step (docs/measurements.md) unless the opt-in fast path of :mod:`torchrl_diffil.runtime`
-    is installed.
+    step (docs/measurements.md).
     """
 
     def __init__(self, module: nn.Module, in_key="observation", out_key="action"):
