@@ -325,7 +325,7 @@ def cmd_curves(a, extra):
     Written to ``benchmarks/results/curves_<a.scenario>.png``."""
     sys.path.insert(0, str(ROOT))
     from torchrl_diffil.analysis.plotting import figure_factory, save_figure
-    from torchrl_diffil.analysis.report import earlier_renderings
+    from torchrl_diffil.analysis.results import earlier_renderings
     from torchrl_diffil.objectives import method_label
 
     fig, ax = figure_factory().subplots(figsize=(7, 4))

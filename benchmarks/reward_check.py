@@ -39,7 +39,7 @@ POLE_STATE = {"cartpole": (1, 4), "pendulum": (0, 2)}
 
 def pole_state_indices(env_id: str):
     """:data:`POLE_STATE` of ``env_id``'s dm_control domain (a registered view of it too), else None."""
-    from torchrl_diffil.envs.registry import make_backend
+    from torchrl_diffil.envs.paper import make_backend
 
     return POLE_STATE.get(getattr(make_backend(env_id), "domain", None))
 

@@ -373,12 +373,13 @@ def test_report_duplicate_of_equal_progress_keeps_the_first_and_says_so(tmp_path
 # ------------------------------------------------------------------------------------ one source per fact
 def test_labels_come_from_the_registries():
     from torchrl_diffil.analysis.common import BUFFER_COLORS, BUFFER_LABELS, method_label, scenario_title
+    from torchrl_diffil.analysis.results import OUR_METHODS, PAPER_BASELINES
     from torchrl_diffil.objectives import BUFFER_NAMES, METHOD_NAMES, METHODS
 
     assert tuple(BUFFER_LABELS) == tuple(BUFFER_COLORS) == BUFFER_NAMES
-    assert R.OUR_METHODS == METHOD_NAMES
+    assert OUR_METHODS == METHOD_NAMES
     assert all(method_label(m) == METHODS[m].label for m in METHOD_NAMES)
-    assert [method_label(m) for m in R.PAPER_BASELINES] == ["D3IL", "DeGAIL", "GWIL", "TPIL"]
+    assert [method_label(m) for m in PAPER_BASELINES] == ["D3IL", "DeGAIL", "GWIL", "TPIL"]
     assert method_label("unknown_method") == "unknown_method"
     assert scenario_title("cs-to-pend") == "CS-to-Pend"
 
@@ -448,7 +449,7 @@ def test_analysis_of_a_comparison_method_run_says_what_covers_it(tmp_path):
 def test_report_keeps_runs_of_an_earlier_rendering_apart(tmp_path):
     """A cs-to-pend run made before cs's rendering revision 2 (no ``render_revisions`` recorded) is
     its own cell, labelled, never averaged with a run on today's rendering."""
-    from torchrl_diffil.analysis.report import earlier_renderings, run_budget
+    from torchrl_diffil.analysis.results import earlier_renderings, run_budget
 
     old = _write_metrics(tmp_path / "old" / "seed0", "cs-to-pend", "diffil", 0, [100.0, 200.0] * 6)
     new = _write_metrics(tmp_path / "new" / "seed0", "cs-to-pend", "diffil", 0, [700.0, 800.0] * 6)
@@ -471,7 +472,7 @@ def test_report_keeps_runs_of_an_earlier_rendering_apart(tmp_path):
 def test_report_keeps_a_variant_of_the_method_options_apart(tmp_path):
     """Two seeds of the defaults and one of a study variant (another B^TR label weight) in one
     tree: the variant is its own cell, named, never averaged into the defaults' cell."""
-    from torchrl_diffil.analysis.report import find_runs, run_budget
+    from torchrl_diffil.analysis.results import find_runs, run_budget
 
     for name, seed, returns, extra in (("a", 0, [700.0] * 12, {}), ("b", 1, [800.0] * 12, {}),
                                        ("v", 1, [100.0] * 12, {"lambda_label_seq_target_random": 10.0})):

@@ -371,11 +371,11 @@ def test_a_shifted_dataset_is_its_own_and_a_manifest_with_other_shifts_is_reject
 def test_a_changed_rendering_gets_its_own_dataset_and_keeps_the_old_one(tmp_path, monkeypatch):
     """``RENDER_REVISIONS``: a paper env whose rendering changed builds its datasets under a new
     name and manifest key; the older dataset is left as it was (never overwritten)."""
-    from torchrl_diffil.envs import registry
+    from torchrl_diffil.envs import paper
 
     old = load_or_build_dataset("pend", "random", size=30, seed=0, data_dir=tmp_path, progress=False)
-    monkeypatch.setitem(registry.RENDER_REVISIONS, "pend", 3)
-    assert registry.render_revision("pend") == 3 and registry.render_revision("cs") == 2
+    monkeypatch.setitem(paper.RENDER_REVISIONS, "pend", 3)
+    assert paper.render_revision("pend") == 3 and paper.render_revision("cs") == 2
     new = load_or_build_dataset("pend", "random", size=30, seed=0, data_dir=tmp_path, progress=False)
     dirs = sorted(d.name for d in tmp_path.iterdir() if d.is_dir())
     assert dirs == ["pend_random_30_s0_32px", "pend_random_30_s0_32px_r3"]

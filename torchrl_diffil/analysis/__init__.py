@@ -6,7 +6,9 @@ benchmarks do).
 
 Many runs (``recipes/report.py``):
 
-* :mod:`.report` — the Table-1-style table over seeds and the learning curves per scenario;
+* :mod:`.results` — finding the runs (``metrics.json`` and result JSONs) and what each is worth;
+* :mod:`.tables` — the Table-1-style cells over seeds, the cost, equal-steps and per-run tables;
+* :mod:`.report` — the learning curves per scenario and the written report;
 * :mod:`.curves` — one run's learning curve and the reference lines (expert, paper);
 * :mod:`.paper` — the paper's Table 1 numbers and the shipped experts' table.
 

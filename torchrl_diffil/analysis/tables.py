@@ -1,0 +1,207 @@
+"""The report's tables: Table-1-style cells over seeds, the cost, equal-env-steps and per-run
+tables (what a cell is: :mod:`~torchrl_diffil.analysis.report`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..envs import ALL_SCENARIOS
+from .common import method_label, scenario_title
+from .paper import PAPER_RESULTS
+
+from .results import (OUR_METHODS, PAPER_BASELINES, _scale, run_budget,
+                      run_value, uses_per_step)
+
+__all__ = ["CellSummary", "summarize", "markdown_table", "cells_text", "cost_table", "equal_steps_table",
+           "runs_table", "last10_at_steps", "run_cost"]
+
+
+# -------------------------------------------------------------------------------------------
+# The table
+# -------------------------------------------------------------------------------------------
+@dataclass
+class CellSummary:
+    """One cell of the table: the runs of one (scenario, method, budget), over seeds."""
+
+    scenario: str
+    method: str
+    budget: str = ""
+    run_dirs: list = field(default_factory=list)
+    seeds: list = field(default_factory=list)
+    values: list = field(default_factory=list)
+    mean: float = float("nan")
+    std: float = float("nan")
+    incomplete: int = 0
+    env_steps: list = field(default_factory=list)
+    per_step: bool = False
+    paper: tuple | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.values)
+
+
+def summarize(runs: list[dict], last: int = 10) -> dict[tuple[str, str, str], CellSummary]:
+    """``{(scenario, method, budget): CellSummary}``: per-seed values, mean and population std
+    (runs without an evaluation yet are left out)."""
+    cells: dict[tuple[str, str, str], CellSummary] = {}
+    for m in runs:
+        v = run_value(m, last)
+        if v is None:
+            continue
+        key = (m["scenario"], m["method"], run_budget(m))
+        c = cells.setdefault(key, CellSummary(*key, per_step=uses_per_step(m["scenario"]),
+                                              paper=PAPER_RESULTS.get(m["scenario"], {}).get(m["method"])))
+        c.run_dirs.append(m["run_dir"])
+        c.seeds.append(int(m["seed"]))
+        c.values.append(v)
+        c.env_steps.append(int(m.get("env_steps", 0)))
+        if m.get("epochs_done", 0) < m.get("epochs_planned", 0):
+            c.incomplete += 1
+    for c in cells.values():
+        c.mean = float(np.mean(c.values))
+        c.std = float(np.std(c.values))  # ddof=0
+    return cells
+
+
+def _fmt(mean: float, std: float) -> str:
+    return f"{mean:.2f} ± {std:.2f}"
+
+
+def _scenario_order(scenarios) -> list[str]:
+    """The paper's scenarios in Table 1 order, then user scenarios by id."""
+    scenarios = set(scenarios)
+    return [s for s in ALL_SCENARIOS if s in scenarios] + sorted(scenarios - set(ALL_SCENARIOS))
+
+
+def _method_order(methods) -> list[str]:
+    """Our methods in registry order, then any other method name found, sorted."""
+    methods = set(methods)
+    return [m for m in OUR_METHODS if m in methods] + sorted(methods - set(OUR_METHODS))
+
+
+def markdown_table(cells: dict, baselines: bool = True) -> str:
+    """Table 1 layout: a row per scenario and budget, for each method we ran ``ours`` then
+    ``paper`` columns (in registry order: DIFF-IL, its ablations, the comparison methods, the
+    oracle SAC line), then the paper numbers of the comparison methods we did not run
+    (``baselines``)."""
+    ours = _method_order(k[1] for k in cells)
+    cols: list[tuple[str, str]] = []
+    for m in ours:
+        cols.append((m, "ours"))
+        if any(m in PAPER_RESULTS[s] for s in PAPER_RESULTS):
+            cols.append((m, "paper"))
+    if baselines:
+        cols += [(m, "paper") for m in PAPER_BASELINES if m not in ours]
+    header = ["scenario", "budget"] + [f"{method_label(m)} ({kind})" for m, kind in cols]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(["---", "---"] + ["---:"] * len(cols)) + " |"]
+    for s in _scenario_order({k[0] for k in cells}):
+        for budget in sorted({k[2] for k in cells if k[0] == s}):
+            row = [scenario_title(s) + (" †" if uses_per_step(s) else ""), budget]
+            for m, kind in cols:
+                if kind == "paper":
+                    p = PAPER_RESULTS.get(s, {}).get(m)
+                    row.append(_fmt(*p) if p else "—")
+                else:
+                    c = cells.get((s, m, budget))
+                    row.append("—" if c is None else
+                               f"**{_fmt(c.mean, c.std)}** (n={c.n}{'*' if c.incomplete else ''})")
+            lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def cells_text(cells: dict, markdown: bool = False) -> str:
+    """Which runs went into each cell, one line per cell (``markdown``: a bullet list)."""
+    scenarios, methods = _scenario_order({k[0] for k in cells}), _method_order({k[1] for k in cells})
+    lines = []
+    for s, m, budget in sorted(cells, key=lambda k: (scenarios.index(k[0]), methods.index(k[1]), k[2])):
+        c = cells[s, m, budget]
+        dirs = ", ".join(f"`{d}`" if markdown else d for d in c.run_dirs)
+        line = (f"{scenario_title(s)} / {method_label(m)} / {budget}: {c.n} run{'s' * (c.n != 1)} "
+                f"(seeds {', '.join(map(str, c.seeds))}): {dirs}")
+        lines.append(f"- {line}" if markdown else line)
+    return "\n".join(lines)
+
+
+def run_cost(metrics: dict) -> tuple[float | None, float | None]:
+    """``(seconds per epoch, peak memory in MiB)`` of a run: its wall time over its epochs, and
+    the largest process peak resident memory its epochs recorded (``None`` when unrecorded)."""
+    done = metrics.get("epochs_done") or 0
+    per_epoch = metrics["wall_time_s"] / done if done and metrics.get("wall_time_s") is not None else None
+    peaks = [r["memory/peak_rss_mib"] for r in metrics["history"] if r.get("memory/peak_rss_mib") is not None]
+    return per_epoch, (max(peaks) if peaks else None)
+
+
+def cost_table(runs: list[dict]) -> str:
+    """Compute cost beside accuracy: per scenario, method and budget, the mean wall time per
+    epoch and the largest peak memory over its runs, and the runs' device and threads."""
+    groups: dict[tuple, list] = {}
+    for m in runs:
+        groups.setdefault((m["scenario"], m["method"], run_budget(m)), []).append(m)
+    scenarios, methods = _scenario_order({k[0] for k in groups}), _method_order({k[1] for k in groups})
+    lines = ["| scenario | method | budget | runs | s / epoch | peak memory (MiB) | device, precision, threads "
+             "(model/RL) | CPU (torch kernels) |", "| --- | --- | --- | ---: | ---: | ---: | --- | --- |"]
+    for key in sorted(groups, key=lambda k: (scenarios.index(k[0]), methods.index(k[1]), k[2])):
+        costs = [run_cost(m) for m in groups[key]]
+        secs = [c[0] for c in costs if c[0] is not None]
+        mems = [c[1] for c in costs if c[1] is not None]
+        lines.append(f"| {scenario_title(key[0])} | {method_label(key[1])} | {key[2]} | {len(groups[key])} | "
+                     f"{f'{np.mean(secs):.1f}' if secs else '—'} | {f'{max(mems):.0f}' if mems else '—'} | "
+                     f"{'; '.join(sorted({_run_settings(m) for m in groups[key]}))} | "
+                     f"{'; '.join(sorted({_run_cpu(m) for m in groups[key]}))} |")
+    return "\n".join(lines)
+
+
+def _run_settings(metrics: dict) -> str:
+    """A run's device, precision and threads, as its config records them."""
+    c = metrics.get("config") or {}
+    precision = "?" if "bf16" not in c else ("bf16" if c["bf16"] else "fp32")
+    return f"{c.get('device', '?')}, {precision}, {c.get('threads_model', '?')}/{c.get('threads_rl', '?')}"
+
+
+def _run_cpu(metrics: dict) -> str:
+    """The CPU a summarized run was timed on (``machine`` of a result JSON; ``—`` when unrecorded):
+    bf16 autocast is fast only with AVX-512 bf16 kernels, so costs differ several-fold by CPU."""
+    mach = metrics.get("machine") or {}
+    if not mach.get("cpu"):
+        return "—"
+    return f"{mach['cpu']} ({mach['torch_cpu_capability']})" if mach.get("torch_cpu_capability") else mach["cpu"]
+
+
+def last10_at_steps(metrics: dict, env_steps: int) -> float | None:
+    """A run's running last-10 mean at its last evaluated epoch with at most ``env_steps`` learner
+    env steps (per step for MuJoCo targets); ``None`` when it had no evaluation by then."""
+    rows = [r for r in metrics["history"] if r.get("eval/last10_mean") is not None and r["env_steps"] <= env_steps]
+    return rows[-1]["eval/last10_mean"] * _scale(metrics["scenario"]) if rows else None
+
+
+def equal_steps_table(runs: list[dict], reference: str = "diffil", last: int = 10) -> str:
+    """Each other method's runs beside the ``reference`` method's runs at the same number of
+    learner env steps (same scenario and seed): the comparison at equal cost in env steps, where
+    budgets differ (e.g. a 50-epoch baseline beside a 150-epoch DIFF-IL run)."""
+    refs = {(m["scenario"], int(m["seed"])): m for m in runs if m["method"] == reference}
+    lines = [f"| scenario | method | seed | learner env steps | last-{last} mean | {method_label(reference)} "
+             "at the same env steps |", "| --- | --- | ---: | ---: | ---: | ---: |"]
+    for m in runs:
+        if m["method"] == reference or run_value(m, last) is None:
+            continue
+        ref = refs.get((m["scenario"], int(m["seed"])))
+        at = last10_at_steps(ref, m["env_steps"]) if ref is not None else None
+        lines.append(f"| {scenario_title(m['scenario'])} | {method_label(m['method'])} | {m['seed']} | "
+                     f"{m['env_steps']:,} | {run_value(m, last):.2f} | {'—' if at is None else f'{at:.2f}'} |")
+    return "\n".join(lines)
+
+
+def runs_table(runs: list[dict], last: int = 10) -> str:
+    """One row per run: seed, budget, epochs, env steps, the run's value, its directory."""
+    lines = ["| scenario | method | seed | budget | epochs | learner env steps | eval episodes | "
+             f"last-{last} mean | run directory |", "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | --- |"]
+    for m in runs:
+        v = run_value(m, last)
+        budget = run_budget(m)
+        lines.append(f"| {scenario_title(m['scenario'])} | {method_label(m['method'])} | "
+                     f"{m['seed']} | {budget} | {m.get('epochs_done', '?')}/{m.get('epochs_planned', '?')} | "
+                     f"{m.get('env_steps', 0):,} | {len(m['eval_returns'])} | "
+                     f"{'—' if v is None else f'{v:.2f}'} | `{m['run_dir']}` |")
+    return "\n".join(lines)
