@@ -427,7 +427,7 @@ def test_report_puts_comparison_methods_beside_their_paper_numbers_and_diffil_at
     assert cells["SAC (true reward) (ours)"] == "**850.00 ± 0.00** (n=1*)" and "D3IL (paper)" in cols
     md = (out / "report.md").read_text()
     # TPIL ran 3 epochs (3,000 env steps): DIFF-IL's last-10 mean there is the mean of its first 3 episodes
-    assert "| CS-to-Pend | TPIL | 0 | 3,000 | 7.00 | 200.00 |" in md
+    assert "| CS-to-Pend | TPIL | 0 | 3,000 | 7.00 | 200.00 | quick, 6 epochs |" in md
     cost = (out / "cost.md").read_text()
     lines = {line.split(" | ")[1]: line for line in cost.splitlines() if line.startswith("| CS-to-Pend |")}
     # the precision and CPU beside the cost: bf16 runs several times faster on CPUs with bf16 kernels
@@ -486,3 +486,30 @@ def test_report_keeps_a_variant_of_the_method_options_apart(tmp_path):
     summary = _recipe("report").main([str(tmp_path), "--out", str(tmp_path / "rep")])
     cells = {c["budget"]: (c["mean"], c["n"]) for c in summary["cells"]}
     assert cells == {"quick, 6 epochs": (750.0, 2), "quick, 6 epochs; lambda_label_seq_target_random=10.0": (100.0, 1)}
+
+
+def test_equal_steps_pairs_a_run_with_the_reference_run_of_its_rendering_and_reach(tmp_path):
+    """A baseline on today's cs beside three DIFF-IL runs of its scenario and seed: one on cs's
+    earlier rendering, one too short to reach the baseline's env steps, one that fits: only the
+    last is its equal-steps reference (the table once took whichever DIFF-IL run came last)."""
+    from torchrl_diffil.analysis.tables import equal_steps_table, reference_run
+
+    def run(method, returns, revisions, name):
+        m = _write_metrics(tmp_path / name, "pend-to-cs", method, 0, returns, per_epoch=1)
+        for e, row in enumerate(m["history"], 1):
+            row["eval/last10_mean"] = float(np.mean(m["eval_returns"][max(0, e - 10):e]))
+        m["config"]["scenario"] = {"source": "pend", "target": "cs"}
+        m["render_revisions"] = revisions
+        return m
+
+    today = {"pend": 1, "cs": 2}
+    baseline = run("d3il", [1.0] * 5, today, "d3il")
+    old_view = run("diffil", [900.0] * 10, {"pend": 1, "cs": 1}, "old")
+    short = run("diffil", [700.0] * 3, today, "short")
+    fits = run("diffil", [500.0] * 8, today, "fits")
+    assert reference_run([old_view, short, fits], baseline) is fits
+    assert reference_run([old_view, short], baseline) is None
+    table = equal_steps_table([old_view, fits, short, baseline])
+    assert "| Pend-to-CS | D3IL | 0 | 5,000 | 1.00 | 500.00 | quick, 8 epochs |" in table
+    gwil = run("gwil", [0.0] * 5, {}, "gwil")  # state-based: compared with a run on today's renderings
+    assert reference_run([old_view, fits], gwil) is fits

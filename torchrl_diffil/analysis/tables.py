@@ -10,11 +10,10 @@ from ..envs import ALL_SCENARIOS
 from .common import method_label, scenario_title
 from .paper import PAPER_RESULTS
 
-from .results import (OUR_METHODS, PAPER_BASELINES, _scale, run_budget,
-                      run_value, uses_per_step)
+from .results import OUR_METHODS, PAPER_BASELINES, _scale, earlier_renderings, run_budget, run_value, uses_per_step
 
 __all__ = ["CellSummary", "summarize", "markdown_table", "cells_text", "cost_table", "equal_steps_table",
-           "runs_table", "last10_at_steps", "run_cost"]
+           "runs_table", "last10_at_steps", "run_cost", "reference_run"]
 
 
 # -------------------------------------------------------------------------------------------
@@ -176,20 +175,34 @@ def last10_at_steps(metrics: dict, env_steps: int) -> float | None:
     return rows[-1]["eval/last10_mean"] * _scale(metrics["scenario"]) if rows else None
 
 
+def reference_run(candidates: list[dict], run: dict) -> dict | None:
+    """The run of ``candidates`` (the reference method's) that ``run`` is compared with at equal
+    env steps: the same scenario and seed, its envs rendered as ``run``'s were (a state-based
+    method's run, which sees no frames, is compared with a run on today's renderings), and at
+    least ``run``'s env steps done; of several, the one with the most env steps."""
+    want = earlier_renderings(run)
+    fits = [r for r in candidates if r["scenario"] == run["scenario"] and int(r["seed"]) == int(run["seed"])
+            and earlier_renderings(r) == want and r.get("env_steps", 0) >= run.get("env_steps", 0)]
+    return max(fits, key=lambda r: r.get("env_steps", 0), default=None)
+
+
 def equal_steps_table(runs: list[dict], reference: str = "diffil", last: int = 10) -> str:
-    """Each other method's runs beside the ``reference`` method's runs at the same number of
-    learner env steps (same scenario and seed): the comparison at equal cost in env steps, where
-    budgets differ (e.g. a 50-epoch baseline beside a 150-epoch DIFF-IL run)."""
-    refs = {(m["scenario"], int(m["seed"])): m for m in runs if m["method"] == reference}
+    """Each other method's runs beside a ``reference`` method's run at the same number of learner
+    env steps (:func:`reference_run`: same scenario, seed and rendering): the comparison at equal
+    cost in env steps, where budgets differ (e.g. a 50-epoch baseline beside a 150-epoch DIFF-IL
+    run). The last column names the reference run's budget."""
+    refs = [m for m in runs if m["method"] == reference]
     lines = [f"| scenario | method | seed | learner env steps | last-{last} mean | {method_label(reference)} "
-             "at the same env steps |", "| --- | --- | ---: | ---: | ---: | ---: |"]
+             f"at the same env steps | {method_label(reference)} run |",
+             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
     for m in runs:
         if m["method"] == reference or run_value(m, last) is None:
             continue
-        ref = refs.get((m["scenario"], int(m["seed"])))
+        ref = reference_run(refs, m)
         at = last10_at_steps(ref, m["env_steps"]) if ref is not None else None
         lines.append(f"| {scenario_title(m['scenario'])} | {method_label(m['method'])} | {m['seed']} | "
-                     f"{m['env_steps']:,} | {run_value(m, last):.2f} | {'—' if at is None else f'{at:.2f}'} |")
+                     f"{m['env_steps']:,} | {run_value(m, last):.2f} | {'—' if at is None else f'{at:.2f}'} | "
+                     f"{'—' if ref is None else run_budget(ref)} |")
     return "\n".join(lines)
 
 
