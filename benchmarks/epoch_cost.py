@@ -58,7 +58,8 @@ def recipe_command(tree: Path, scenario: str, out_dir: Path, data_dir: Path, epo
                    dataset_size: int, overrides=()) -> list[str]:
     return [sys.executable, str(tree / "recipes" / "diffil.py"), f"scenario={scenario}", "budget=paper",
             f"budget.epochs={epochs}", f"budget.dataset_size={dataset_size}", f"budget.tl_init_size={tl_rows}",
-            "budget.final_eval_every=1", "health_grad_every=2", "threads_model=1", "threads_rl=1", "bf16=false",
+            "budget.final_eval_every=1", "health_grad_every=2", "threads_model=1", "threads_rl=1",
+            *(() if any(o.startswith("bf16=") for o in overrides) else ("bf16=false",)),
             "progress=false", "logger=csv", f"out_dir={out_dir}", f"data_dir={data_dir}", *overrides]
 
 
@@ -91,14 +92,14 @@ def epoch_cost(metrics: dict) -> dict:
     walls = [r["time/wall_s"] for r in rows]
     phases["checkpoint_log"] = statistics.median(walls[i] - walls[i - 1] - rows[i]["time/epoch_s"]
                                                  for i in range(1, len(rows)))
-    out = {"epoch_s": sum(phases.values()), "phases": phases,
-           "model_gflop": measured[-1].get("perf/model_gflop"), "b_tl_rows": b["tl_init_size"]}
-    return out
+    return {"epoch_s": sum(phases.values()), "phases": phases, "bf16": bool(cfg.get("bf16")),
+            "model_gflop": measured[-1].get("perf/model_gflop"), "b_tl_rows": b["tl_init_size"]}
 
 
-def matmul_gflops(processes: int, n: int = 2048, seconds: float = 5.0) -> float:
-    """Per-process fp32 GFLOP/s of ``n x n`` matmuls on one thread, ``processes`` at once."""
-    code = (f"import torch, time; torch.set_num_threads(1); a = torch.randn({n}, {n}); b = a.clone(); a @ b\n"
+def matmul_gflops(processes: int, n: int = 2048, seconds: float = 5.0, dtype: str = "float32") -> float:
+    """Per-process GFLOP/s of ``n x n`` matmuls in ``dtype`` on one thread, ``processes`` at once."""
+    code = (f"import torch, time; torch.set_num_threads(1); a = torch.randn({n}, {n}).to(torch.{dtype}); "
+            f"b = a.clone(); a @ b\n"
             f"t = time.perf_counter(); k = 0\n"
             f"while time.perf_counter() - t < {seconds}: a @ b; k += 1\n"
             f"print(2 * {n}**3 * k / (time.perf_counter() - t) / 1e9)")
@@ -112,24 +113,28 @@ def measure(tree: Path, label: str, scenario: str, mode: str, a, work: Path, dat
     stamp = time.strftime("%H%M%S")
     dirs = [work / f"{scenario}_{label}_{mode}_{k}_{stamp}" for k in range(n)]
     tl_rows = SETTINGS[scenario]["tl_rows"] if a.tl_rows is None else a.tl_rows
-    cmds = [recipe_command(tree, scenario, d, data_dir, a.epochs, tl_rows, a.dataset_size, a.override) for d in dirs]
+    overrides = [*a.override, *(a.new_override if label == "new" else ())]
+    cmds = [recipe_command(tree, scenario, d, data_dir, a.epochs, tl_rows, a.dataset_size, overrides) for d in dirs]
     t = time.time()
     run_processes(cmds, [d.with_suffix(".log") for d in dirs])
     print(f"  {scenario} {label:8s} {mode:6s} done in {time.time() - t:.0f} s", flush=True)
     return [epoch_cost(json.loads((d / "metrics.json").read_text())) for d in dirs]
 
 
-def summarise(base: list[dict], new: list[dict], matmul: float, commit: str) -> dict:
+def summarise(base: list[dict], new: list[dict], matmul: dict, commit: str) -> dict:
     b = statistics.median(r["epoch_s"] for r in base)
     e = statistics.median(r["epoch_s"] for r in new)
     phases = {p: statistics.median(r["phases"][p] for r in new) for p in new[0]["phases"]}
     base_phases = {p: statistics.median(r["phases"][p] for r in base) for p in base[0]["phases"]}
     gflop = new[0]["model_gflop"]
     rate = gflop / phases["model"] if gflop else None
+    peak = matmul["bfloat16" if new[0]["bf16"] else "float32"]
     return {"baseline_commit": commit, "baseline_epoch_s": b, "epoch_s": e, "speedup": b / e,
             "phases": phases, "baseline_phases": base_phases, "model_gflop": gflop,
             "model_gflops_per_s": rate, "baseline_model_gflops_per_s": gflop / base_phases["model"] if gflop else None,
-            "matmul_peak_gflops": matmul, "model_share_of_peak": rate / matmul if rate else None,
+            "bf16": new[0]["bf16"], "baseline_bf16": base[0]["bf16"],
+            "matmul_peak_gflops": peak, "matmul_peak_gflops_by_dtype": matmul,
+            "model_share_of_peak": rate / peak if rate else None,
             "b_tl_rows": new[0]["b_tl_rows"], "processes": len(new),
             "epoch_s_per_process": {"baseline": [r["epoch_s"] for r in base], "new": [r["epoch_s"] for r in new]}}
 
@@ -166,6 +171,8 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "epoch_cost.json")
     p.add_argument("--override", nargs="*", default=[], help="extra hydra overrides for both code states (e.g. a "
                                                                "check of this script: scenario.model_train_num=5)")
+    p.add_argument("--new-override", nargs="*", default=[], help="hydra overrides for the new code state only "
+                                                                   "(e.g. bf16=auto)")
     p.add_argument("--table", action="store_true", help="print the table of an existing --out JSON")
     a = p.parse_args()
     if a.table:
@@ -183,11 +190,11 @@ def main() -> int:
     base_tree, new_tree = worktree(commit, a.work), worktree(head, a.work)
     data_dir = a.data_dir or a.work / "datasets"
     res = {"machine": machine_info(), "baseline_commit": commit, "new_commit": head, "epochs_per_process": a.epochs,
-           "overrides": a.override, "load_average_1min_before": os.getloadavg()[0], "settings": {}}
+           "overrides": a.override, "new_overrides": a.new_override, "load_average_1min_before": os.getloadavg()[0], "settings": {}}
     if a.out.exists():  # settings measured by an earlier invocation with the same commits and CPU are kept
         old = json.loads(a.out.read_text())
         if (old.get("baseline_commit"), old.get("new_commit"), old.get("machine", {}).get("cpu")) == \
-                (commit, head, res["machine"]["cpu"]):
+                (commit, head, res["machine"]["cpu"]) and old.get("new_overrides", []) == a.new_override:
             res["settings"] = {k: v for k, v in old["settings"].items() if k not in a.settings}
     for scenario in a.settings:
         res["settings"][scenario] = {}
@@ -195,7 +202,9 @@ def main() -> int:
             n = 2 if mode == "beside" else 1
             base = measure(base_tree, "baseline", scenario, mode, a, a.work, data_dir)
             new = measure(new_tree, "new", scenario, mode, a, a.work, data_dir)
-            res["settings"][scenario][mode] = summarise(base, new, matmul_gflops(n), commit)
+            dtypes = ("float32", "bfloat16") if new[0]["bf16"] else ("float32",)
+            res["settings"][scenario][mode] = summarise(base, new, {d: matmul_gflops(n, dtype=d) for d in dtypes},
+                                                        commit)
             a.out.parent.mkdir(parents=True, exist_ok=True)
             a.out.write_text(json.dumps(res, indent=2))  # each result as it lands
     print(table(res))
