@@ -16,7 +16,7 @@ alone) so slow drift of the machine hits both.
 Amortisation over a run's schedule (the paper budget's): epoch 1 is a warm-up and not counted;
 every measured epoch runs the 10-episode final evaluation (``final_eval_every=1``), so the eval
 phase is rescaled per episode to one episode an epoch plus the final evaluation every 10th; the
-encoder-gradient diagnostic runs on the even epochs (``health_grad_every=2``) and is rescaled
+encoder-gradient diagnostic runs on the even epochs (``diffil.health_grad_every=2``) and is rescaled
 to every 5th. The per-epoch checkpoint, metrics file and logging are the wall time an epoch
 takes beyond its phases. ``B^TL`` holds ``--tl-rows`` rows (relabelling scales with it).
 
@@ -56,9 +56,12 @@ def worktree(commit: str, where: Path) -> Path:
 
 def recipe_command(tree: Path, scenario: str, out_dir: Path, data_dir: Path, epochs: int, tl_rows: int,
                    dataset_size: int, overrides=()) -> list[str]:
+    # the diagnostic's key has its section in code states since the method sections (a baseline may predate them)
+    sectioned = "class DIFFILConfig" in (tree / "torchrl_diffil" / "trainers" / "learners" / "diffil.py").read_text()
+    grad_every = "diffil.health_grad_every=2" if sectioned else "health_grad_every=2"
     return [sys.executable, str(tree / "recipes" / "diffil.py"), f"scenario={scenario}", "budget=paper",
             f"budget.epochs={epochs}", f"budget.dataset_size={dataset_size}", f"budget.tl_init_size={tl_rows}",
-            "budget.final_eval_every=1", "health_grad_every=2", "threads_model=1", "threads_rl=1",
+            "budget.final_eval_every=1", grad_every, "threads_model=1", "threads_rl=1",
             *(() if any(o.startswith("bf16=") for o in overrides) else ("bf16=false",)),
             "progress=false", "logger=csv", f"out_dir={out_dir}", f"data_dir={data_dir}", *overrides]
 

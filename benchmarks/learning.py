@@ -12,7 +12,7 @@
     .venv/bin/python benchmarks/learning.py report -- cs-to-pend_stable cs-to-pend_tpil cs-to-pend_oracle_sac
     # every generated table of README.md and docs/*.md again, each from the command in its marker
     .venv/bin/python benchmarks/learning.py readme
-    # the stability study's table and figure (docs/stability.md)
+    # the stability study's table and figure (docs/notes/)
     .venv/bin/python benchmarks/learning.py study -- cs-to-pend_combo_s1 pend-to-cs_combo_recal
     .venv/bin/python benchmarks/learning.py study-plot --scenario cs-to-pend -- cs-to-pend_combo_s1 cs-to-pend_combo_recal_s1
     # one figure per scenario over its runs (seeds, methods)
@@ -246,7 +246,7 @@ def cmd_report(a, extra):
 
 
 def cmd_study(a, extra):
-    """The stability study's table (docs/stability.md) from committed result JSONs (``extra``: names);
+    """The stability study's table (docs/notes/) from committed result JSONs (``extra``: names);
     with ``--upto N`` every run as it stood at epoch N (screens beside longer runs at equal epochs)."""
     sys.path.insert(0, str(ROOT))
     from torchrl_diffil.trainers.health import is_failure

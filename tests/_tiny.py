@@ -4,7 +4,7 @@ from pathlib import Path
 
 import yaml
 
-from torchrl_diffil.trainers.config import BudgetConfig, DIFFILRunConfig, ScenarioConfig
+from torchrl_diffil.trainers.config import BudgetConfig, DIFFILConfig, DIFFILRunConfig, SACConfig, ScenarioConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "diffil.py"
@@ -13,14 +13,17 @@ TINY_SCENARIO = dict(id="pend-to-cs", source="pend", target="cs", model_train_nu
                      rl_train_num=5)
 #: the same run as recipe overrides
 TINY_OVERRIDES = ["budget=smoke", "scenario=pend-to-cs", "scenario.model_train_num=5", "scenario.model_batch_size=8",
-                  "scenario.rl_train_num=5", "rl_batch_size=32", "progress=false", "threads_model=1",
+                  "scenario.rl_train_num=5", "sac.batch_size=32", "progress=false", "threads_model=1",
                   "threads_rl=1"]
 
 
 def tiny_config(out_dir, data_dir, method: str = "diffil", budget: dict | None = None,
-                scenario: dict | None = None, **kw) -> DIFFILRunConfig:
-    """``budget`` / ``scenario``: fields changed from the tiny run's; ``kw``: run-level fields."""
-    kw = {"progress": False, "rl_batch_size": 32, "threads_model": 1, "threads_rl": 1, **kw}
+                scenario: dict | None = None, sac: dict | None = None, diffil: dict | None = None,
+                **kw) -> DIFFILRunConfig:
+    """``budget`` / ``scenario`` / ``sac`` / ``diffil``: fields changed from the tiny run's;
+    ``kw``: run-level fields."""
+    kw = {"progress": False, "threads_model": 1, "threads_rl": 1, **kw}
     return DIFFILRunConfig(scenario=ScenarioConfig(**{**TINY_SCENARIO, **(scenario or {})}),
+                           sac=SACConfig(**{"batch_size": 32, **(sac or {})}), diffil=DIFFILConfig(**(diffil or {})),
                            budget=BudgetConfig(**{**SMOKE_BUDGET, **(budget or {})}), method=method,
                            out_dir=str(out_dir), data_dir=str(data_dir), **kw)

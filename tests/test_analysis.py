@@ -18,7 +18,7 @@ from torchrl_diffil.data import FrameBuffer, relabel_frame_buffer
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["budget=smoke", "scenario=pend-to-cs", "scenario.model_train_num=5", "scenario.model_batch_size=8",
-        "scenario.rl_train_num=10", "rl_batch_size=32", "progress=false", "threads_model=1", "logger=none"]
+        "scenario.rl_train_num=10", "sac.batch_size=32", "progress=false", "threads_model=1", "logger=none"]
 
 
 def _png_size(path: Path) -> tuple[int, int]:
@@ -237,7 +237,7 @@ def test_episode_labels_and_rewards_match_the_trainer(tiny_run):
 
     run = load_run(tiny_run)
     assert run.models.training is False and run.scenario == "pend-to-cs" and run.epoch == 1
-    assert run.reward.frame_index == run.cfg.reward_frame_index == "next" and run.use_frame_label
+    assert run.reward.frame_index == run.cfg.diffil.reward_frame_index == "next" and run.use_frame_label
     buf = run.buffers["target_learner"]
     with pytest.warns(UserWarning, match="no complete learner episode"):
         ep = learner_episode(run, "buffer")
@@ -471,7 +471,9 @@ def test_report_keeps_runs_of_an_earlier_rendering_apart(tmp_path):
 
 def test_report_keeps_a_variant_of_the_method_options_apart(tmp_path):
     """Two seeds of the defaults and one of a study variant (another B^TR label weight) in one
-    tree: the variant is its own cell, named, never averaged into the defaults' cell."""
+    tree: the variant is its own cell, named, never averaged into the defaults' cell. The
+    configs are in the shape runs stored before the method sections (flat keys): they read
+    as today's."""
     from torchrl_diffil.analysis.results import find_runs, run_budget
 
     for name, seed, returns, extra in (("a", 0, [700.0] * 12, {}), ("b", 1, [800.0] * 12, {}),
@@ -482,10 +484,11 @@ def test_report_keeps_a_variant_of_the_method_options_apart(tmp_path):
         (path / "metrics.json").write_text(json.dumps(m))
     runs = find_runs([tmp_path])
     assert sorted(run_budget(r) for r in runs) == ["quick, 6 epochs", "quick, 6 epochs",
-                                                    "quick, 6 epochs; lambda_label_seq_target_random=10.0"]
+                                                    "quick, 6 epochs; diffil.lambda_label_seq_target_random=10.0"]
     summary = _recipe("report").main([str(tmp_path), "--out", str(tmp_path / "rep")])
     cells = {c["budget"]: (c["mean"], c["n"]) for c in summary["cells"]}
-    assert cells == {"quick, 6 epochs": (750.0, 2), "quick, 6 epochs; lambda_label_seq_target_random=10.0": (100.0, 1)}
+    assert cells == {"quick, 6 epochs": (750.0, 2),
+                     "quick, 6 epochs; diffil.lambda_label_seq_target_random=10.0": (100.0, 1)}
 
 
 def test_equal_steps_pairs_a_run_with_the_reference_run_of_its_rendering_and_reach(tmp_path):

@@ -296,7 +296,7 @@ def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
     and with the other diagnostics run an extra time: the models and SAC end bit-identical."""
     runs = {}
     for name, every, extra in (("off", 0, False), ("on", 1, True)):
-        trainer = _tiny_trainer(tmp_path, data_dir, name, health_grad_every=every, epochs=2,
+        trainer = _tiny_trainer(tmp_path, data_dir, name, diffil={"health_grad_every": every}, epochs=2,
                                 health_expert_steps=300 if extra else 0)
         if extra:  # the label/reward diagnostics an extra time, before the real epoch
             health(trainer, torch.zeros(len(trainer.buffers["target_learner"]), 1))
@@ -318,9 +318,40 @@ def test_diagnostics_leave_training_unchanged(tmp_path, data_dir):
 
 
 def test_recalibrated_reward_batchnorm_reads_like_training_mode(tmp_path, data_dir):
-    trainer = _tiny_trainer(tmp_path, data_dir, "recal", reward_batchnorm="recalibrated")
+    trainer = _tiny_trainer(tmp_path, data_dir, "recal", diffil={"reward_batchnorm": "recalibrated"})
     train(trainer)
     row = trainer.history[0]
     assert row["labels/max_mode_gap"] < 0.1  # eval-mode labels now read as the losses' batch statistics do
     bn = trainer.learner.models.label_seq.net[0]
     assert not torch.equal(bn.running_var, torch.ones_like(bn.running_var))
+
+
+def test_a_frozen_diffil_keeps_its_models_and_reward_while_sac_goes_on(tmp_path, data_dir):
+    """``diffil.freeze_after_epochs=1``: from epoch 2 (here across a resume) no model step runs
+    and the label nets' BatchNorm statistics stay (every tensor of the models is unchanged, so
+    the reward is fixed); SAC keeps training."""
+    import copy
+
+    run = _tiny_trainer(tmp_path, data_dir, "freeze", diffil={"freeze_after_epochs": 1})
+    train(run)
+    assert run.learner.frozen and any(k.startswith("model/") for k in run.history[0])
+    models = {k: v.clone() for k, v in run.learner.models.state_dict().items()}
+    sac = {k: v.clone() for k, v in run.sac.loss.state_dict().items()}
+    cfg = copy.deepcopy(run.cfg)
+    cfg.budget.epochs, cfg.resume = 2, True
+    resumed = build(cfg)
+    train(resumed)
+    row = resumed.history[1]
+    assert row["diffil/frozen"] == 1.0 and not any(k.startswith("model/") for k in row)
+    for k, v in resumed.learner.models.state_dict().items():
+        assert torch.equal(v, models[k]), k
+    assert any(not torch.equal(v, sac[k]) for k, v in resumed.sac.loss.state_dict().items())
+
+
+def test_a_checkpoint_without_the_model_step_count_refuses_to_freeze(tmp_path, data_dir):
+    run = _tiny_trainer(tmp_path, data_dir, "old")
+    state = run.learner.state_dict()
+    del state["diffil_model_steps_done"]
+    frozen = _tiny_trainer(tmp_path, data_dir, "new", diffil={"freeze_after_epochs": 3})
+    with pytest.raises(ValueError, match="predates diffil.freeze_after_epochs"):
+        frozen.learner.load_state_dict(state)

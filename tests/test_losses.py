@@ -163,10 +163,10 @@ def test_target_random_label_weight_changes_only_the_sequence_label_term(models)
         + (weight * F.binary_cross_entropy_with_logits(target, torch.zeros_like(target), reduction="none")).mean()
     got = variant.generator_loss(uneven, features=feats)["loss_label_seq"]
     torch.testing.assert_close(got, expected)
-    from torchrl_diffil.trainers.config import ConfigError, DIFFILRunConfig, validate
+    from torchrl_diffil.trainers.config import ConfigError, DIFFILConfig, DIFFILRunConfig, validate
 
-    with pytest.raises(ConfigError, match=r"config key 'lambda_label_seq_target_random' = -1.0: must be >= 0"):
-        validate(DIFFILRunConfig(lambda_label_seq_target_random=-1.0))
+    with pytest.raises(ConfigError, match=r"config key 'diffil.lambda_label_seq_target_random' = -1.0: must be >= 0"):
+        validate(DIFFILRunConfig(diffil=DIFFILConfig(lambda_label_seq_target_random=-1.0)))
 
 
 def test_feature_consistency_stops_gradient_of_target():
@@ -399,7 +399,7 @@ def test_critic_separates_domains_and_generator_closes_the_gap():
         )
 
     models = make_diffil_models(SIZE)
-    loss_fn = DIFFILLoss(models)
+    loss_fn = DIFFILLoss(models, lambda_disc=1.0, lambda_gen=1.0, gp_scaled_by_disc=False)  # unit weights: the mechanics
     eval_batch = batch(32)
 
     def estimates():

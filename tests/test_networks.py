@@ -166,14 +166,14 @@ def test_initialisation_is_xavier_uniform_with_zero_bias():
 
 
 def test_the_critics_and_label_nets_batchnorm_settings_follow_the_config():
-    """``batchnorm_eps`` / ``batchnorm_momentum`` reach the input BatchNorm of all four heads
+    """``diffil.batchnorm_eps`` / ``diffil.batchnorm_momentum`` reach the input BatchNorm of all four heads
     (the authors' Keras settings are selectable); torch's defaults otherwise."""
-    from torchrl_diffil.trainers.config import DIFFILRunConfig
+    from torchrl_diffil.trainers.config import DIFFILConfig, DIFFILRunConfig
     from torchrl_diffil.trainers.learners.diffil import build_models_and_losses
 
     heads = ("critic_frame", "critic_seq", "label_frame", "label_seq")
     for kw, (eps, momentum) in (({}, (1e-5, 0.1)), ({"batchnorm_eps": 1e-3, "batchnorm_momentum": 0.01}, (1e-3, 0.01))):
-        models, _, _ = build_models_and_losses(DIFFILRunConfig(**kw), 32)
+        models, _, _ = build_models_and_losses(DIFFILRunConfig(diffil=DIFFILConfig(**kw)), 32)
         bns = [m for h in heads for m in getattr(models, h).modules() if isinstance(m, torch.nn.BatchNorm1d)]
         assert len(bns) == 4 and all(bn.eps == eps and bn.momentum == momentum for bn in bns)
         assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in models.encoder.modules())

@@ -87,11 +87,17 @@ def test_epoch_cost_amortises_evaluation_and_the_gradient_diagnostic():
     assert out["epoch_s"] == pytest.approx(sum(p.values()))
     with pytest.raises(ValueError, match="at least 3 epochs"):
         mod.epoch_cost({"history": rows[:2], "config": metrics["config"]})
-    summary = mod.summarise([{**out, "epoch_s": 2 * out["epoch_s"]}], [out], 90.0, "abc")
+    assert out["bf16"] is False
+    summary = mod.summarise([{**out, "epoch_s": 2 * out["epoch_s"]}], [out], {"float32": 90.0}, "abc")
     assert summary["speedup"] == pytest.approx(2.0)
     assert summary["model_gflops_per_s"] == pytest.approx(3600.0 / 60.0)
     assert summary["model_share_of_peak"] == pytest.approx(60.0 / 90.0)
     assert "| pend-to-cs | beside |" in mod.table({"settings": {"pend-to-cs": {"beside": summary}}})
+    # a bf16 new state is measured against the bf16 matmul rate
+    bf16 = mod.epoch_cost({**metrics, "config": {**metrics["config"], "bf16": True}})
+    summary = mod.summarise([out], [bf16], {"float32": 90.0, "bfloat16": 300.0}, "abc")
+    assert summary["bf16"] and not summary["baseline_bf16"]
+    assert summary["model_share_of_peak"] == pytest.approx(60.0 / 300.0)
 
 
 def test_bf16_auto_is_decided_at_start_up_and_recorded(monkeypatch):

@@ -106,13 +106,14 @@ BAD_CONFIGS = [
     (["budget.epochs=many"], "Value 'many' of type 'str' could not be converted to Integer"),
     (["seed=["], "cannot parse the override 'seed=['"),
     (["logger=tensorboardx"], "valid: csv, wandb, none"),
-    (["reward_batchnorm=batch"], "valid: running, recalibrated"),
-    (["critic_rows=expert"], "valid: domains, random"),
+    (["diffil.reward_batchnorm=batch"], "config key 'diffil.reward_batchnorm' = 'batch': valid: running, recalibrated"),
+    (["diffil.critic_rows=expert"], "valid: domains, random"),
     (["budget.health_expert_steps=-1"], "budget.health_expert_steps"),
-    (["sac_alpha_init=0"], "sac_alpha_init"),
+    (["sac.alpha_init=0"], "config key 'sac.alpha_init' = 0.0: must be > 0"),
     (["budget.eval_episode_steps=-1"], "budget.eval_episode_steps"),
-    (["batchnorm_eps=0"], "batchnorm_eps"),
-    (["batchnorm_momentum=1.5"], "batchnorm_momentum"),
+    (["diffil.batchnorm_eps=0"], "diffil.batchnorm_eps"),
+    (["diffil.batchnorm_momentum=1.5"], "diffil.batchnorm_momentum"),
+    (["sac_lr=3e-4"], "Could not override 'sac_lr': Key 'sac_lr' not in 'DIFFILRunConfig'; it is now 'sac.lr'"),
 ]
 
 

@@ -1,5 +1,6 @@
 """Scenarios as data: a user's pair of envs (with visual shifts) from a YAML file outside the
 package, the hyperparameters it inherits from its target's family, and what is refused."""
+import inspect
 import json
 import os
 import subprocess
@@ -23,6 +24,55 @@ SHIFTED = {"id": "pend-to-pend_brg", "source": "pend", "target": "pend", "target
 def test_family_defaults_are_the_reference_scenarios_values(family, reference):
     paper = yaml.safe_load((ROOT / "recipes" / "config" / "scenario" / f"{reference}.yaml").read_text())
     assert {k: paper[k] for k in SCENARIO_HYPERPARAMETERS} == FAMILY_DEFAULTS[family]
+
+
+def _defaults(fn) -> dict:
+    return {k: v.default for k, v in inspect.signature(fn).parameters.items() if v.default is not inspect.Parameter.empty}
+
+
+def test_library_defaults_are_the_recipes():
+    """One home per default: a loss, model or SAC built with the library's defaults is the one
+    the recipe runs (the per-task weights: the pendulum reference task's), and the recipe's YAML
+    sets nothing the schema already defaults to."""
+    from dataclasses import asdict, fields
+
+    from torchrl_diffil.modules import make_diffil_models
+    from torchrl_diffil.modules.sac import make_sac_loss
+    from torchrl_diffil.objectives import DIFFILLoss
+    from torchrl_diffil.transforms import DIFFILReward
+    from torchrl_diffil.trainers.config import DIFFILConfig, DIFFILRunConfig, SACConfig
+
+    loss, recipe = _defaults(DIFFILLoss.__init__), asdict(DIFFILConfig())
+    shared = {k for k in loss if k in SCENARIO_HYPERPARAMETERS}
+    assert shared >= {"lambda_disc", "lambda_gen", "lambda_gp", "alpha", "gp_scaled_by_disc"}
+    assert {k: loss[k] for k in shared} == {k: FAMILY_DEFAULTS["pendulum"][k] for k in shared}
+    in_loss = {k for k in recipe if k in loss}
+    assert in_loss == {"reconstruction_scale", "critic_rows", "lambda_label_seq_target_random"}
+    assert {k: loss[k] for k in in_loss} == {k: recipe[k] for k in in_loss}
+    models = _defaults(make_diffil_models)
+    assert (models["batchnorm_eps"], models["batchnorm_momentum"]) == (recipe["batchnorm_eps"], recipe["batchnorm_momentum"])
+    assert _defaults(DIFFILReward.__init__)["frame_index"] == recipe["reward_frame_index"]
+    sac = _defaults(make_sac_loss)
+    assert {k: sac[k] for k in ("gamma", "tau", "alpha_init")} == \
+        {k: getattr(SACConfig(), k) for k in ("gamma", "tau", "alpha_init")}
+    schema = DIFFILRunConfig()
+    recipe_yaml = yaml.safe_load((ROOT / "recipes" / "config" / "diffil.yaml").read_text())
+    own = {k: v for k, v in recipe_yaml.items() if k not in ("defaults", "hydra")}
+    assert own and all(k in {f.name for f in fields(schema)} for k in own)
+    assert [k for k, v in own.items() if v == getattr(schema, k)] == []
+
+
+def test_a_run_config_stored_before_the_method_sections_reads_as_today():
+    from torchrl_diffil.trainers.config import variant_options
+
+    old = {"scenario": {"id": "pend-to-cs", "source": "pend", "target": "cs"}, "sac_lr": 3e-4, "rl_batch_size": 256,
+           "critic_rows": "random", "reward_batchnorm": "recalibrated", "health_grad_every": 2}
+    cfg = config_from_dict(old)
+    assert (cfg.sac.lr, cfg.sac.batch_size, cfg.diffil.critic_rows, cfg.diffil.health_grad_every) == \
+        (3e-4, 256, "random", 2)
+    assert variant_options(old) == {"sac.lr": 3e-4, "diffil.critic_rows": "random"}
+    with pytest.raises(ConfigError, match=r"unknown config key\(s\) sac_learning_rate"):
+        config_from_dict({**old, "sac_learning_rate": 1.0})
 
 
 def test_a_user_scenario_inherits_its_target_family_and_says_so():
@@ -70,7 +120,7 @@ def test_a_scenario_file_outside_the_package_runs_end_to_end(tmp_path, data_dir)
     res = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "diffil.py"), "--config-dir", str(tmp_path / "myconf"),
          "scenario=pend-to-pend_brg", "budget=smoke", "scenario.model_train_num=5", "scenario.model_batch_size=8",
-         "scenario.rl_train_num=5", "rl_batch_size=32", "progress=false", "threads_model=1",
+         "scenario.rl_train_num=5", "sac.batch_size=32", "progress=false", "threads_model=1",
          f"out_dir={out}", f"data_dir={data_dir}"],
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -123,7 +173,7 @@ def _benchmark_scenarios():
 
 @pytest.mark.parametrize("scenario, envs_file", list(_benchmark_scenarios()))
 def test_the_benchmark_scenarios_compose_and_validate(scenario, envs_file):
-    """The screens docs/stability.md names stay runnable: hydra composes each committed scenario
+    """The screens of the stability study (docs/notes/2026-12-18-stability-study.md) stay runnable: hydra composes each committed scenario
     through ``--config-dir benchmarks/scenarios`` with its envs file, and the recipe's checks pass."""
     from hydra import compose, initialize_config_dir
     from hydra.core.config_store import ConfigStore

@@ -93,7 +93,7 @@ def rollout_learner_episode(run: RunAnalysis, max_steps: int | None = None, seed
                    image_size=run.image_size, shifts=run.cfg.scenario.target_shifts)
     actor = make_sac_actor(spec.state_dim, env.action_spec)
     loss, _ = make_sac_loss(actor, make_sac_critic(spec.state_dim, spec.action_dim),
-                            gamma=run.cfg.gamma, tau=run.cfg.tau)
+                            gamma=run.cfg.sac.gamma, tau=run.cfg.sac.tau)
     loss.load_state_dict(run.sac_state)  # the actor shares its parameters with the loss
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.rollout(steps, actor, break_when_any_done=True)

@@ -10,7 +10,7 @@ Conventions:
   transition ``t`` comes from the run's own reward transform
   (:meth:`~torchrl_diffil.transforms.DIFFILReward.rewards_from_features`, the path the
   trainer relabels ``B^TL`` with): ``F_s`` of the sequence ending at ``o_t+1`` and ``F_f`` of
-  the frame the run's ``reward_frame_index`` names, so ``R̂_t`` is drawn at ``τ = t + 1``.
+  the frame the run's ``diffil.reward_frame_index`` names, so ``R̂_t`` is drawn at ``τ = t + 1``.
   For ``no_frame_label`` / ``seq_only`` runs the reward uses ``F_s`` only.
 """
 from __future__ import annotations

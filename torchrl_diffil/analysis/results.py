@@ -49,7 +49,7 @@ def run_budget(metrics: dict) -> str:
     """The budget a run was planned with, as grouped and shown: ``"<name>, <epochs> epochs"``
     (the budget name of its config and the epochs it planned), plus the earlier rendering of an
     env it ran on (``"; cs rendering 1"``) and each method option it changed from the defaults
-    (``"; sac_lr=0.0003"``, :func:`~torchrl_diffil.trainers.config.variant_options`), so such runs
+    (``"; sac.lr=0.0003"``, :func:`~torchrl_diffil.trainers.config.variant_options`), so such runs
     are never averaged with today's defaults."""
     config = metrics.get("config") or {}
     name = (config.get("budget") or {}).get("name", "?")

@@ -6,7 +6,7 @@ built in one place (:mod:`torchrl_diffil.trainers`):
 
 * the config: :func:`~torchrl_diffil.trainers.config.config_from_dict` of the saved config;
 * the seven networks and the reward transform, configured as the run was (method,
-  ``reward_frame_index``): :func:`~torchrl_diffil.trainers.learners.build_models_and_losses`,
+  ``diffil.reward_frame_index``): :func:`~torchrl_diffil.trainers.learners.build_models_and_losses`,
   then the checkpoint's weights, in ``eval()`` mode (BatchNorm running statistics);
 * ``B^SE, B^SR, B^TR``: :func:`~torchrl_diffil.trainers.imitation.load_static_datasets` (same
   env, size, seed and image size; cached, so instant on the machine that trained, rebuilt

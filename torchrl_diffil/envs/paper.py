@@ -11,7 +11,7 @@ resolution for a whole episode, checked in ``docs/gallery.png``):
 * ``cs``: side view that follows the cart, 2.5 m wide, as D3IL's environment code renders it
   (the pole fills 40 % of the width, the pendulum's share; docs/design.md, "D3IL's renderings");
   pole thickened for rendering (0.08 m). Revision 2: until then a fixed 3.8 m view, on which
-  pend-to-cs's learned reward paid swinging above balancing (docs/stability.md, "D3IL's view").
+  pend-to-cs's learned reward paid swinging above balancing (docs/notes/2026-12-18-stability-study.md, "D3IL's view").
 * ``acrobot``: side view of the 4 m circle both links sweep; links thickened (0.09 m).
 * ``cheetah`` / ``walker`` / ``hopper``: a *fixed* distant side camera (it never tracks the
   agent, so forward progress is visible as motion across the frame), covering the distance

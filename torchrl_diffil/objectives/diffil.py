@@ -286,14 +286,16 @@ class DIFFILLoss(BufferBatchLoss):
     Args:
         models (DIFFILModels): the networks.
 
-    Keyword Args:
-        lambda_disc (float): ``lambda_disc``. Defaults to ``1``.
-        lambda_gen (float): ``lambda_gen``. Defaults to ``1`` (configs override per task).
+    Keyword Args (the defaults are the recipe's: the per-task weights those of the paper's
+    pendulum reference task, cs-to-pend, Appendix B.3, the rest the run config's ``diffil.*``;
+    a test holds the two together):
+        lambda_disc (float): ``lambda_disc``. Defaults to ``50``.
+        lambda_gen (float): ``lambda_gen``. Defaults to ``0.5`` (scenarios set it per task).
         lambda_recon (float): ``lambda_recon``. Defaults to ``0.5``.
         reconstruction_scale (float): multiplies the image MSE (:func:`reconstruction_loss`):
-            ``1`` reads ``||.||`` as the mean squared error of unit-range images, ``65536`` as
-            the authors' squared error on the 0–255 scale (the recipe's default). Defaults
-            to ``1``.
+            ``65536`` (default) is the authors' squared error on the 0–255 scale, ``1`` reads
+            ``||.||`` as the mean squared error of unit-range images (under which the term
+            barely reaches the encoder, docs/stability.md).
         lambda_fcon (float): ``lambda_fcon``. Defaults to ``1``.
         lambda_gp (float): ``lambda_gp``. Defaults to ``10``.
         alpha (float): frame/sequence WGAN balance. Defaults to ``0.5``.
@@ -315,12 +317,13 @@ class DIFFILLoss(BufferBatchLoss):
             (``w_s = 1``, no ``L_disc,f``, ``L_gen,f``, ``GP_f``) and no frame label;
             reconstruction and consistency stay per-frame (the encoder is still per-frame, and
             an encoder without them would be unconstrained). Defaults to ``False``.
-        gp_scaled_by_disc (bool): where the gradient penalty sits. ``False`` (default): as
-            Appendix Eq. A.1 writes it, ``lambda_disc * E[...] + lambda_gp * GP``, so a large
-            ``lambda_disc`` (50 in several tasks) weakens the Lipschitz constraint relative to
-            the Wasserstein term. ``True``: as §4.1 writes ``L_disc,f = E[...] + lambda_gp GP``
-            and then scales ``L_disc`` by ``lambda_disc``, i.e. ``lambda_disc * (E[...] +
-            lambda_gp * GP)``: the standard WGAN-GP balance whatever ``lambda_disc``.
+        gp_scaled_by_disc (bool): where the gradient penalty sits. ``True`` (default): as
+            §4.1 writes ``L_disc,f = E[...] + lambda_gp GP`` and then scales ``L_disc`` by
+            ``lambda_disc``, i.e. ``lambda_disc * (E[...] + lambda_gp * GP)``: the standard
+            WGAN-GP balance whatever ``lambda_disc``. ``False``: as Appendix Eq. A.1 writes it,
+            ``lambda_disc * E[...] + lambda_gp * GP``, so a large ``lambda_disc`` (50 in several
+            tasks) weakens the Lipschitz constraint relative to the Wasserstein term (every such
+            run diverged, docs/stability.md).
         critic_rows (str): which rows the critics compare (both critics, their GP and the
             generator terms). ``"domains"`` (default): ``B^S = B^SE U B^SR`` against
             ``B^T = B^TR U B^TL``, as §4.1 defines them. ``"random"`` (not in the paper, a
@@ -402,10 +405,10 @@ class DIFFILLoss(BufferBatchLoss):
         self,
         models: DIFFILModels,
         *,
-        lambda_disc: float = 1.0,
-        lambda_gen: float = 1.0,
+        lambda_disc: float = 50.0,
+        lambda_gen: float = 0.5,
         lambda_recon: float = 0.5,
-        reconstruction_scale: float = 1.0,
+        reconstruction_scale: float = 65536.0,
         lambda_fcon: float = 1.0,
         lambda_gp: float = 10.0,
         alpha: float = 0.5,
@@ -416,7 +419,7 @@ class DIFFILLoss(BufferBatchLoss):
         use_seq_wgan: bool = True,
         use_frame_label: bool = True,
         sequence_only: bool = False,
-        gp_scaled_by_disc: bool = False,
+        gp_scaled_by_disc: bool = True,
         critic_rows: str = "domains",
     ) -> None:
         super().__init__()

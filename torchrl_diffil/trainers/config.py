@@ -15,11 +15,11 @@ from typing import Any, Optional
 from ..envs import ALL_SCENARIOS, ENV_SPECS
 from ..envs.scenarios import USER_SCENARIO_PATTERN, is_paper_scenario, scenario_envs
 from ..transforms.shifts import canonical_shifts
-from ..objectives.diffil import CRITIC_ROWS
 from ..objectives.methods import METHOD_NAMES, METHODS
-from .learners import D3ILConfig, DeGAILConfig, GWILConfig, TPILConfig
+from .learners import D3ILConfig, DeGAILConfig, DIFFILConfig, GWILConfig, TPILConfig
 
-__all__ = ["ScenarioConfig", "BudgetConfig", "DIFFILRunConfig", "ConfigError", "validate", "METHOD_NAMES", "config_from_dict",
+__all__ = ["ScenarioConfig", "BudgetConfig", "SACConfig", "DIFFILConfig", "DIFFILRunConfig", "ConfigError", "validate",
+           "METHOD_NAMES", "config_from_dict", "migrate_config", "MOVED_KEYS",
            "FAMILY_DEFAULTS", "SCENARIO_HYPERPARAMETERS", "METHOD_OPTIONS", "variant_options", "resolve_bf16"]
 
 
@@ -114,43 +114,45 @@ class BudgetConfig:
 
 
 @dataclass
+class SACConfig:
+    """The SAC learner every method trains on its learned reward (the recipe's ``sac.<key>``);
+    each default equals :func:`~torchrl_diffil.modules.sac.make_sac_loss`'s (a test holds them)."""
+
+    batch_size: int = 256  # B^TL rows an update
+    lr: float = 1e-3  # the paper's shared table ("Optimizer 1e-3"); the study's runs use it (docs/stability.md)
+    alpha_init: float = 1.0  # the initial entropy weight (torchrl's default)
+    gamma: float = 0.99
+    tau: float = 0.005
+
+
+@dataclass
 class DIFFILRunConfig:
+    """A whole run: the scenario (env pair, shifts, schedule and the paper's per-scenario DIFF-IL
+    values), the budget, the SAC learner, one section per method (``diffil``, ``tpil``, ``degail``,
+    ``d3il``, ``gwil``; a run reads only its own method's), and the machine settings."""
+
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     budget: BudgetConfig = field(default_factory=BudgetConfig)
     method: str = "diffil"
     seed: int = 0
     device: str = "cpu"
-    critic_steps_per_generator_step: int = 5
-    rl_batch_size: int = 256
-    reconstruction_scale: float = 65536.0
-    critic_rows: str = "domains"
-    lambda_label_seq_target_random: Optional[float] = None
-    sac_lr: float = 1e-3
-    sac_alpha_init: float = 1.0
-    gamma: float = 0.99
-    tau: float = 0.005
-    reward_frame_index: str = "next"
     out_dir: str = "runs/diffil"
-    data_dir: str | None = None
-    logger: str = "csv"
+    data_dir: str | None = None  # None: $TORCHRL_DIFFIL_DATA or ~/.cache/torchrl_diffil/datasets
+    logger: str = "csv"  # csv | wandb (offline works: WANDB_MODE=offline) | none
     resume: bool = False
     progress: bool = True
-    channels_last: bool = True
+    channels_last: bool = True  # CNN memory format: same numbers, faster on CPU
     # bf16 autocast for the CNNs: true | false | auto (true where the device has native bf16
     # kernels: resolve_bf16, at start-up; the run's config.yaml records the choice)
     bf16: Any = False
     threads_model: int = 2
     threads_rl: int = 1
-    on_nan: str = "stop"
-    health_grad_every: int = 5
-    reward_batchnorm: str = "recalibrated"
-    batchnorm_recalibration_batches: int = 4
-    # the critics' and label nets' input BatchNorm: torch's defaults; the authors' Keras: 1e-3, 0.01
-    batchnorm_eps: float = 1e-5
-    batchnorm_momentum: float = 0.1
+    on_nan: str = "stop"  # stop | skip: a non-finite loss stops the run, or its update is skipped
     # your own envs: register_envs entries or a YAML file of them (the recipe registers them first)
     envs: Any = None
-    # the comparison methods' own hyperparameters (read only when method=<that method>)
+    sac: SACConfig = field(default_factory=SACConfig)
+    # each method's own settings (read only when method=<that method>; DIFF-IL's ablations read diffil)
+    diffil: DIFFILConfig = field(default_factory=DIFFILConfig)
     tpil: TPILConfig = field(default_factory=TPILConfig)
     degail: DeGAILConfig = field(default_factory=DeGAILConfig)
     d3il: D3ILConfig = field(default_factory=D3ILConfig)
@@ -163,20 +165,41 @@ class DIFFILRunConfig:
             self.scenario.resolve()
 
 
-#: the run-level options that change what a method learns: a run with another value of one is a
-#: variant, which reports keep apart from the defaults' runs (machine settings such as threads,
-#: bf16, device or the logger are not among them)
-METHOD_OPTIONS = ("critic_steps_per_generator_step", "rl_batch_size", "reconstruction_scale", "critic_rows",
-                  "lambda_label_seq_target_random", "sac_lr", "sac_alpha_init", "gamma", "tau", "reward_frame_index",
-                  "reward_batchnorm", "batchnorm_recalibration_batches", "batchnorm_eps", "batchnorm_momentum")
+#: the run-level options that change what a method learns, as ``section.key`` paths: a run with
+#: another value of one is a variant, which reports keep apart from the defaults' runs (machine
+#: settings such as threads, bf16, device or the logger are not among them, nor the diagnostics)
+METHOD_OPTIONS = tuple([f"sac.{f.name}" for f in fields(SACConfig)]
+                       + [f"diffil.{f.name}" for f in fields(DIFFILConfig) if f.name != "health_grad_every"])
+
+#: keys that were top-level before the method sections, and where they live now (a run's stored
+#: config from before is read through :func:`migrate_config`)
+MOVED_KEYS = {"rl_batch_size": "sac.batch_size", "sac_lr": "sac.lr", "sac_alpha_init": "sac.alpha_init",
+              "gamma": "sac.gamma", "tau": "sac.tau",
+              **{f.name: f"diffil.{f.name}" for f in fields(DIFFILConfig)}}
+
+
+def migrate_config(d: dict) -> dict:
+    """A stored run config (``config.yaml`` or ``metrics.json["config"]``) in today's shape: the
+    keys of :data:`MOVED_KEYS` moved into their sections (a value already in the section wins)."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in d.items() if k not in MOVED_KEYS}
+    for old, new in MOVED_KEYS.items():
+        if old in d:
+            section, key = new.split(".")
+            out.setdefault(section, {}).setdefault(key, d[old])
+    return out
 
 
 def variant_options(config: dict) -> dict:
-    """Of a run's stored config (``metrics.json["config"]``), the :data:`METHOD_OPTIONS` whose value
-    is not today's default, ``{option: value}``; an option the config lacks predates it and ran
-    as its default."""
-    default = DIFFILRunConfig()
-    return {k: config[k] for k in METHOD_OPTIONS if k in config and config[k] != getattr(default, k)}
+    """Of a run's stored config (``metrics.json["config"]``, either shape), the
+    :data:`METHOD_OPTIONS` whose value is not today's default, ``{"section.key": value}``; an
+    option the config lacks predates it and ran as its default."""
+    config, default = migrate_config(config), DIFFILRunConfig()
+    out = {}
+    for path in METHOD_OPTIONS:
+        section, key = path.split(".")
+        if key in config.get(section, {}) and config[section][key] != getattr(getattr(default, section), key):
+            out[path] = config[section][key]
+    return out
 
 
 def resolve_bf16(value, device: str) -> bool:
@@ -223,7 +246,7 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
         _fail("scenario", s.id, f"no value for {', '.join(missing)}")
     if cfg.method not in METHOD_NAMES:
         _fail("method", cfg.method, f"unknown method; valid: {', '.join(METHOD_NAMES)}")
-    section = getattr(cfg, METHODS[cfg.method].learner, None)  # the method's own keys (comparison methods)
+    section = getattr(cfg, METHODS[cfg.method].learner, None)  # the method's own keys
     if section is not None and hasattr(section, "check"):
         try:
             section.check()
@@ -253,33 +276,17 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
             _fail(f"budget.{f.name}", v, "must be positive")
     if b.tl_init_size > b.tl_buffer_size:
         _fail("budget.tl_init_size", b.tl_init_size, f"exceeds budget.tl_buffer_size = {b.tl_buffer_size}")
-    if cfg.health_grad_every < 0:
-        _fail("health_grad_every", cfg.health_grad_every, "must be >= 0 (0 turns the gradient diagnostic off)")
-    for key in ("critic_steps_per_generator_step", "rl_batch_size", "threads_model", "threads_rl"):
+    for key in ("threads_model", "threads_rl"):
         if getattr(cfg, key) <= 0:
             _fail(key, getattr(cfg, key), "must be positive")
-    if cfg.reconstruction_scale <= 0:
-        _fail("reconstruction_scale", cfg.reconstruction_scale, "must be > 0")
-    if cfg.sac_lr <= 0 or cfg.sac_alpha_init <= 0:
-        _fail("sac_lr/sac_alpha_init", (cfg.sac_lr, cfg.sac_alpha_init), "must be > 0")
-    if not 0 < cfg.gamma < 1:
-        _fail("gamma", cfg.gamma, "must lie in (0, 1)")
-    if not 0 < cfg.tau <= 1:
-        _fail("tau", cfg.tau, "must lie in (0, 1]")
-    if cfg.reward_frame_index not in ("next", "current"):
-        _fail("reward_frame_index", cfg.reward_frame_index, "valid: next, current")
-    if cfg.critic_rows not in CRITIC_ROWS:
-        _fail("critic_rows", cfg.critic_rows, f"valid: {', '.join(CRITIC_ROWS)}")
-    if cfg.lambda_label_seq_target_random is not None and not cfg.lambda_label_seq_target_random >= 0:
-        _fail("lambda_label_seq_target_random", cfg.lambda_label_seq_target_random, "must be >= 0 or null")
-    if cfg.reward_batchnorm not in ("running", "recalibrated"):
-        _fail("reward_batchnorm", cfg.reward_batchnorm, "valid: running, recalibrated")
-    if not cfg.batchnorm_eps > 0:
-        _fail("batchnorm_eps", cfg.batchnorm_eps, "must be > 0")
-    if not 0 < cfg.batchnorm_momentum <= 1:
-        _fail("batchnorm_momentum", cfg.batchnorm_momentum, "must be in (0, 1] (torch's convention: the weight of the new batch)")
-    if cfg.batchnorm_recalibration_batches <= 0:
-        _fail("batchnorm_recalibration_batches", cfg.batchnorm_recalibration_batches, "must be positive")
+    sac = cfg.sac
+    for key in ("batch_size", "lr", "alpha_init"):
+        if not getattr(sac, key) > 0:
+            _fail(f"sac.{key}", getattr(sac, key), "must be > 0")
+    if not 0 < sac.gamma < 1:
+        _fail("sac.gamma", sac.gamma, "must lie in (0, 1)")
+    if not 0 < sac.tau <= 1:
+        _fail("sac.tau", sac.tau, "must lie in (0, 1]")
     if cfg.bf16 not in (True, False, "auto"):
         _fail("bf16", cfg.bf16, "valid: true, false, auto (true where the device has native bf16 kernels)")
     if cfg.logger not in ("csv", "wandb", "none"):
@@ -292,14 +299,15 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
 
 
 #: the nested sections of the run config
-_SECTIONS = {"scenario": ScenarioConfig, "budget": BudgetConfig, "tpil": TPILConfig, "degail": DeGAILConfig,
-             "d3il": D3ILConfig, "gwil": GWILConfig}
+_SECTIONS = {"scenario": ScenarioConfig, "budget": BudgetConfig, "sac": SACConfig, "diffil": DIFFILConfig,
+             "tpil": TPILConfig, "degail": DeGAILConfig, "d3il": D3ILConfig, "gwil": GWILConfig}
 
 
 def config_from_dict(d: dict) -> DIFFILRunConfig:
     """A run's saved configuration (its ``config.yaml`` or ``metrics.json["config"]``) as a
     :class:`DIFFILRunConfig`. Keys the schema gained since the run was written take their
-    defaults; a key the schema does not know is refused by name."""
+    defaults; keys that have since moved into a section are read there (:func:`migrate_config`);
+    a key the schema does not know is refused by name."""
     def build(cls, values, prefix):
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(values) - set(known))
@@ -312,4 +320,4 @@ def config_from_dict(d: dict) -> DIFFILRunConfig:
             kwargs[name] = value
         return cls(**kwargs)
 
-    return build(DIFFILRunConfig, dict(d), "")
+    return build(DIFFILRunConfig, migrate_config(d), "")

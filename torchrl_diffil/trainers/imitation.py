@@ -144,7 +144,7 @@ class Replay(NamedTuple):
     reward-transform-ready rows from it). ``model`` / ``diagnostics`` / ``recalibration``: per
     buffer, the rows a model step reads (only the learner's keys: no per-row frame copies), each
     with its own random stream (turning a diagnostic off leaves the training draws unchanged).
-    ``sac``: ``B^TL``'s state side with its learned rewards, ``rl_batch_size`` rows a batch.
+    ``sac``: ``B^TL``'s state side with its learned rewards, ``sac.batch_size`` rows a batch.
     """
 
     target_learner: ReplayBuffer
@@ -168,7 +168,7 @@ def make_replay_buffers(cfg: DIFFILRunConfig, buffers: dict[str, FrameBuffer], b
     return Replay(target_learner=frame_replay_buffer(tl, generator=batches), model=views(batches),
                   diagnostics=views(stream_generator(cfg.seed, "diagnostics")),
                   recalibration=views(stream_generator(cfg.seed, "recalibration")),
-                  sac=frame_replay_buffer(tl, keys=STATE_ROWS, generator=batches, batch_size=cfg.rl_batch_size))
+                  sac=frame_replay_buffer(tl, keys=STATE_ROWS, generator=batches, batch_size=cfg.sac.batch_size))
 
 
 def make_learner(cfg: DIFFILRunConfig, buffers: dict[str, FrameBuffer], device: torch.device) -> ImitationLearner:
@@ -210,10 +210,10 @@ class SAC(NamedTuple):
 def make_sac(cfg: DIFFILRunConfig, env, device: torch.device) -> SAC:
     spec = ENV_SPECS[cfg.scenario.target]
     actor = make_sac_actor(spec.state_dim, env.action_spec)
-    loss, updater = make_sac_loss(actor, make_sac_critic(spec.state_dim, spec.action_dim), gamma=cfg.gamma,
-                                  tau=cfg.tau, alpha_init=cfg.sac_alpha_init)
+    loss, updater = make_sac_loss(actor, make_sac_critic(spec.state_dim, spec.action_dim), gamma=cfg.sac.gamma,
+                                  tau=cfg.sac.tau, alpha_init=cfg.sac.alpha_init)
     loss.to(device)
-    return SAC(actor, loss, updater, adam(loss.parameters(), cfg.sac_lr))
+    return SAC(actor, loss, updater, adam(loss.parameters(), cfg.sac.lr))
 
 
 def make_collector(cfg: DIFFILRunConfig, env, actor, device: torch.device, epoch: int) -> Iterator:
@@ -267,8 +267,9 @@ def finite_check(on_nan: str, where_epoch: Callable[[], int]) -> LossCheck:
 def model_phase(learner: ImitationLearner, views: dict[str, ReplayBuffer], steps: int, batch_size: int,
                 device: torch.device, check: LossCheck) -> dict:
     """``steps`` model steps of the learner (step ``k`` = 1 .. steps, its schedule's clock), each
-    on a fresh :func:`model_batch`; returns the mean of every scalar it logged, ``model/<key>``."""
-    if not learner.batch_keys:
+    on a fresh :func:`model_batch`; returns the mean of every scalar it logged, ``model/<key>``.
+    Nothing (no batch drawn) for a learner without model steps or one that is :attr:`frozen`."""
+    if not learner.batch_keys or learner.frozen:
         return {}
     logs: dict[str, list] = {}
     learner.train()
@@ -298,7 +299,7 @@ def health_row(learner: ImitationLearner, buffers: dict[str, FrameBuffer], healt
                epoch: int, newest: int, env_steps: int) -> dict:
     """This epoch's diagnostics (:mod:`~torchrl_diffil.trainers.health`): the learner's own on a
     fresh diagnostic batch (for DIFF-IL: label means in both BatchNorm modes, every
-    ``health_grad_every`` epochs the gradient each loss term sends into the encoder), the
+    ``diffil.health_grad_every`` epochs the gradient each loss term sends into the encoder), the
     ``B^TL`` reward distribution and its correlation with the stored true reward, and, once
     the learner has collected (``env_steps``), the learned reward of its ``newest`` rows against
     the target expert's and ``B^TR``'s (:func:`~torchrl_diffil.trainers.health.reward_exploitation`)."""
@@ -467,7 +468,7 @@ class ImitationRun:
                 batch = TensorDict({n: self.buffers[n].gather(torch.arange(rows) % len(self.buffers[n]),
                                                               keys=self.learner.batch_keys).to(self.device)
                                     for n in BUFFER_NAMES}, batch_size=[])
-                self._model_phase_flops = (model_step_flops(self.learner, batch, self.cfg.critic_steps_per_generator_step)
+                self._model_phase_flops = (model_step_flops(self.learner, batch, self.cfg.diffil.critic_steps_per_generator_step)
                                            * self.cfg.scenario.model_train_num)
         return self._model_phase_flops / 1e9
 

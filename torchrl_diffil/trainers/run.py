@@ -10,6 +10,7 @@ real fault and keeps its traceback. ``HYDRA_FULL_ERROR=1`` shows the full traceb
 from __future__ import annotations
 
 import os
+import re
 import sys
 import traceback
 from collections.abc import Callable, Iterator
@@ -17,7 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..objectives.methods import method_label
-from .config import ConfigError, DIFFILRunConfig, validate
+from .config import MOVED_KEYS, ConfigError, DIFFILRunConfig, validate
 
 __all__ = ["prepare_run_dir", "run_summary", "make_logger", "check_writable", "user_error_message", "exit_on_user_error",
            "run_hydra_main", "register_config_envs", "run_config", "USER_ERROR_EXIT_CODE"]
@@ -194,6 +195,9 @@ def user_error_message(err: BaseException) -> str | None:
         cause = err.__cause__
         if isinstance(cause, OmegaConfBaseException):
             msg += f": {str(cause).strip().splitlines()[0].strip()}"
+        moved = re.search(r"override '([\w.]+)'", msg)
+        if moved and moved.group(1) in MOVED_KEYS:  # a key of the flat shape, now in its section
+            msg += f"; it is now {MOVED_KEYS[moved.group(1)]!r}"
         return msg
     if isinstance(err, OmegaConfBaseException):
         msg = str(err).strip().splitlines()[0].strip()

@@ -9,14 +9,14 @@ from ...objectives.methods import METHODS
 from .base import ImitationLearner, LossCheck, step_optimizers
 from .d3il import D3ILConfig, D3ILLearner
 from .degail import DeGAILConfig, DeGAILLearner
-from .diffil import build_models_and_losses, DIFFILLearner
+from .diffil import build_models_and_losses, DIFFILConfig, DIFFILLearner
 from .gwil import GWILConfig, GWILLearner
 from .oracle import OracleSACLearner
 from .tpil import TPILConfig, TPILLearner
 
 __all__ = ["ImitationLearner", "LossCheck", "step_optimizers", "learner_class", "LEARNERS", "build_models_and_losses",
            "DIFFILLearner", "OracleSACLearner", "TPILLearner", "DeGAILLearner", "D3ILLearner", "GWILLearner",
-           "TPILConfig", "DeGAILConfig", "D3ILConfig", "GWILConfig"]
+           "DIFFILConfig", "TPILConfig", "DeGAILConfig", "D3ILConfig", "GWILConfig"]
 
 #: learner family (``MethodSpec.learner``) -> class
 LEARNERS = {

@@ -57,6 +57,8 @@ class ImitationLearner:
     reward_range: tuple[float, float] | None = None
     reward = None
     device = torch.device("cpu")
+    #: the model phase has nothing left to train (e.g. ``diffil.freeze_after_epochs``): it is skipped
+    frozen: bool = False
 
     def __init__(self, modules: nn.Module | None = None, *, autocast: Callable[[], AbstractContextManager] | None = None):
         self.modules = modules if modules is not None else nn.Module()

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Optional
 
 import torch
 from tensordict import TensorDict
@@ -12,39 +14,106 @@ from torch import nn
 
 from ...modules import DIFFILModels, make_diffil_models
 from ...objectives import BUFFER_NAMES, DIFFILLoss
+from ...objectives.diffil import CRITIC_ROWS
 from ...transforms import DIFFILReward
 from ..common import adam
 from .base import ImitationLearner, LossCheck, step_optimizers
 
-__all__ = ["DIFFILLearner", "build_models_and_losses", "label_means_by_mode", "feature_scale",
+__all__ = ["DIFFILConfig", "DIFFILLearner", "build_models_and_losses", "label_means_by_mode", "feature_scale",
            "encoder_gradient_norms"]
+
+
+@dataclass
+class DIFFILConfig:
+    """DIFF-IL's run-level settings (the recipe's ``diffil.<key>``; its ablations read them too).
+    The paper's per-scenario values (the λ weights, α, the model batch and learning rate) are the
+    scenario's (``scenario.<key>``). Each default equals the library's (``DIFFILLoss``,
+    ``make_diffil_models``, ``DIFFILReward``; a test holds them together); the evidence for the
+    study's choices is in docs/stability.md."""
+
+    #: the paper's critic:generator ratio (Algorithm 1, n = 5)
+    critic_steps_per_generator_step: int = 5
+    #: image error x 256^2: a squared error on the 0-255 scale, as the authors' code computes it
+    #: (1: plain MSE, under which the term barely reaches the encoder)
+    reconstruction_scale: float = 65536.0
+    #: rows the WGAN critics compare: domains (B^SE+B^SR vs B^TR+B^TL, paper §4.1) or random
+    #: (B^SR vs B^TR only; a study variant)
+    critic_rows: str = "domains"
+    #: B^TR rows' weight in Eq. A.4's target term; None: the paper's lambda^T for every target row
+    #: (0.01 is the authors' code's B^TR:B^TL ratio of 10, a study variant)
+    lambda_label_seq_target_random: Optional[float] = None
+    #: F_f sees o_{t+1} (main text, "next") or o_t (appendix, "current")
+    reward_frame_index: str = "next"
+    #: the label nets' BatchNorm statistics for the reward: recalibrated on the current features
+    #: each epoch, or running (torch's EMA, which lagged the features)
+    reward_batchnorm: str = "recalibrated"
+    #: recalibrated: model batches of all four buffers the statistics come from
+    batchnorm_recalibration_batches: int = 4
+    #: the critics' and label nets' input BatchNorm: torch's defaults (the authors' Keras layers:
+    #: eps 1e-3, momentum 0.99, i.e. 0.01 in torch's convention)
+    batchnorm_eps: float = 1e-5
+    batchnorm_momentum: float = 0.1
+    #: every n epochs (and the first) the gradient each loss term sends into the encoder (0: off)
+    health_grad_every: int = 5
+    #: not in the paper (a study lever): after this many epochs' model steps the encoder, critics
+    #: and label nets stop training and the reward's BatchNorm statistics stay as they are, so SAC
+    #: goes on with a fixed reward; None: they train to the end (the paper)
+    freeze_after_epochs: Optional[int] = None
+
+    def check(self) -> None:
+        """Raises ``ValueError`` naming the first invalid key (the run config's validation calls it)."""
+        def fail(key, why):
+            raise ValueError(f"config key 'diffil.{key}' = {getattr(self, key)!r}: {why}")
+
+        if self.critic_steps_per_generator_step <= 0:
+            fail("critic_steps_per_generator_step", "must be positive")
+        if self.reconstruction_scale <= 0:
+            fail("reconstruction_scale", "must be > 0")
+        if self.critic_rows not in CRITIC_ROWS:
+            fail("critic_rows", f"valid: {', '.join(CRITIC_ROWS)}")
+        if self.lambda_label_seq_target_random is not None and not self.lambda_label_seq_target_random >= 0:
+            fail("lambda_label_seq_target_random", "must be >= 0 or null")
+        if self.reward_frame_index not in ("next", "current"):
+            fail("reward_frame_index", "valid: next, current")
+        if self.reward_batchnorm not in ("running", "recalibrated"):
+            fail("reward_batchnorm", "valid: running, recalibrated")
+        if self.batchnorm_recalibration_batches <= 0:
+            fail("batchnorm_recalibration_batches", "must be positive")
+        if not self.batchnorm_eps > 0:
+            fail("batchnorm_eps", "must be > 0")
+        if not 0 < self.batchnorm_momentum <= 1:
+            fail("batchnorm_momentum", "must be in (0, 1] (torch's convention: the weight of the new batch)")
+        if self.health_grad_every < 0:
+            fail("health_grad_every", "must be >= 0 (0 turns the gradient diagnostic off)")
+        if self.freeze_after_epochs is not None and self.freeze_after_epochs < 1:
+            fail("freeze_after_epochs", "must be >= 1 or null (never frozen)")
 
 
 def build_models_and_losses(cfg, image_size: int) -> tuple[DIFFILModels, DIFFILLoss, DIFFILReward]:
     """The networks, the model losses and the reward transform of a DIFF-IL run, as its config
     says (on CPU). Shared by the learner and the analysis that rebuilds a run from its directory."""
-    s = cfg.scenario
+    s, d = cfg.scenario, cfg.diffil
     # channels_last: same numbers (to float rounding, tested), faster CNNs on CPU
-    models = make_diffil_models(image_size, channels_last=cfg.channels_last, batchnorm_eps=cfg.batchnorm_eps,
-                                batchnorm_momentum=cfg.batchnorm_momentum)
+    models = make_diffil_models(image_size, channels_last=cfg.channels_last, batchnorm_eps=d.batchnorm_eps,
+                                batchnorm_momentum=d.batchnorm_momentum)
     loss = DIFFILLoss.from_method(
         cfg.method, models, lambda_disc=s.lambda_disc, lambda_gen=s.lambda_gen,
-        lambda_recon=s.lambda_recon, reconstruction_scale=cfg.reconstruction_scale, lambda_fcon=s.lambda_fcon,
+        lambda_recon=s.lambda_recon, reconstruction_scale=d.reconstruction_scale, lambda_fcon=s.lambda_fcon,
         lambda_gp=s.lambda_gp, alpha=s.alpha, lambda_label_seq_source=s.lambda_label_seq_source,
         lambda_label_seq_target=s.lambda_label_seq_target,
-        lambda_label_seq_target_random=cfg.lambda_label_seq_target_random, lambda_label_frame=s.lambda_label_frame,
-        gp_scaled_by_disc=s.gp_scaled_by_disc, critic_rows=cfg.critic_rows,
+        lambda_label_seq_target_random=d.lambda_label_seq_target_random, lambda_label_frame=s.lambda_label_frame,
+        gp_scaled_by_disc=s.gp_scaled_by_disc, critic_rows=d.critic_rows,
     )
-    return models, loss, DIFFILReward.from_loss(loss, frame_index=cfg.reward_frame_index)
+    return models, loss, DIFFILReward.from_loss(loss, frame_index=d.reward_frame_index)
 
 
 class DIFFILLearner(ImitationLearner):
     """The seven DIFF-IL networks, their three Adam optimizers and Algorithm 1's model step.
 
     Each model step updates the WGAN critics on features computed without encoder gradients;
-    every ``critic_steps_per_generator_step``-th step (the paper's n = 5) also the encoder,
+    every ``diffil.critic_steps_per_generator_step``-th step (the paper's n = 5) also the encoder,
     decoders and label nets. Rewards: optionally the label nets' BatchNorm statistics are
-    recalibrated on fresh features (``reward_batchnorm=recalibrated``, docs/stability.md),
+    recalibrated on fresh features (``diffil.reward_batchnorm=recalibrated``, docs/stability.md),
     then ``B^TL`` is relabelled from features encoded once per frame.
     """
 
@@ -60,12 +129,20 @@ class DIFFILLearner(ImitationLearner):
         self._opts = {"critic": adam(self.models.critic_parameters(), lr),
                       "generator": adam(self.models.generator_parameters(), lr),
                       "frame_label": adam(self.models.frame_label_parameters(), lr)}
+        self.model_steps_done = 0  # over the whole run (checkpointed): diffil.freeze_after_epochs counts them
 
     def optimizers(self):
         return self._opts
 
+    @property
+    def frozen(self) -> bool:
+        """``diffil.freeze_after_epochs`` epochs of model steps have run: no more model steps."""
+        after = self.cfg.diffil.freeze_after_epochs
+        return after is not None and self.model_steps_done >= after * self.cfg.scenario.model_train_num
+
     def model_step(self, batch: TensorDict, step: int, check: LossCheck) -> dict:
-        generator_step = step % self.cfg.critic_steps_per_generator_step == 0
+        self.model_steps_done += 1
+        generator_step = step % self.cfg.diffil.critic_steps_per_generator_step == 0
         with self.autocast():
             # on a generator step one encoder pass (with its graph) serves both the critic
             # step (detached features; the encoder is unchanged by it) and the generator
@@ -84,13 +161,13 @@ class DIFFILLearner(ImitationLearner):
 
     @torch.no_grad()
     def recalibrate_label_batchnorm(self, sample_batch: Callable[[], TensorDict]) -> None:
-        """``reward_batchnorm=recalibrated``: before relabelling, set the label nets' BatchNorm
+        """``diffil.reward_batchnorm=recalibrated``: before relabelling, set the label nets' BatchNorm
         running statistics to those of features of fresh batches of all four buffers (the
         statistics the losses train the label nets with), so the reward's eval mode reads as
         the training mode does (``docs/stability.md``)."""
         seq, frame = [], []
         with self.autocast():
-            for _ in range(self.cfg.batchnorm_recalibration_batches):
+            for _ in range(self.cfg.diffil.batchnorm_recalibration_batches):
                 feats = self.loss.encode(sample_batch())
                 seq.append(feats.seq.float())
                 frame.append(feats.frame.float())
@@ -99,22 +176,35 @@ class DIFFILLearner(ImitationLearner):
 
     @torch.no_grad()
     def rewards(self, buffer, sample_batch) -> torch.Tensor:
-        if self.cfg.reward_batchnorm == "recalibrated":
+        if self.cfg.diffil.reward_batchnorm == "recalibrated" and not self.frozen:
             self.recalibrate_label_batchnorm(sample_batch)
         return self.score_rows(buffer)
 
     def diagnostics(self, batch, epoch: int) -> dict:
-        """Label means in both BatchNorm modes, the features' spread; every ``health_grad_every``
+        """Label means in both BatchNorm modes, the features' spread; every ``diffil.health_grad_every``
         epochs (and at the first) the gradient each loss term sends into the encoder."""
         with self.autocast():
             with torch.no_grad():
                 feats = self.loss.encode(batch)  # the encoder has no BatchNorm: one pass serves both
             row = label_means_by_mode(self.loss, batch, features=feats)
             row.update(feature_scale(self.loss, batch, features=feats))
-            k = self.cfg.health_grad_every
+            k = self.cfg.diffil.health_grad_every
             if k and (epoch == 1 or epoch % k == 0):
                 row.update(encoder_gradient_norms(self.loss, batch))
+        row["diffil/frozen"] = float(self.frozen)
         return row
+
+    # the model-step count belongs to the run's state: a resumed run freezes on time
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "diffil_model_steps_done": torch.tensor(self.model_steps_done)}
+
+    def load_state_dict(self, state) -> None:
+        super().load_state_dict(state)
+        if "diffil_model_steps_done" in state:
+            self.model_steps_done = int(state["diffil_model_steps_done"])
+        elif self.cfg.diffil.freeze_after_epochs is not None:
+            raise ValueError("this checkpoint predates diffil.freeze_after_epochs (it does not count the model "
+                             "steps run): resume it without the option, or start a new run")
 
 
 # ------------------------------------------------------------------------------------------
