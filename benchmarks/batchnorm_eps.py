@@ -12,7 +12,7 @@ statistics and the reward's statistics are recalibrated from batches before each
 
     .venv/bin/python benchmarks/batchnorm_eps.py runs/learning/pend-to-cs/diffil_fp32/seed0 --name pend-to-cs_fp32
 
-Writes ``benchmarks/results/batchnorm_eps_<name>.json``.
+Writes ``benchmarks/results/study/batchnorm_eps_<name>.json``.
 """
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def main(argv=None) -> dict:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir")
-    p.add_argument("--name", required=True, help="result name: benchmarks/results/batchnorm_eps_<name>.json")
+    p.add_argument("--name", required=True, help="result name: benchmarks/results/study/batchnorm_eps_<name>.json")
     p.add_argument("--batches", type=int, default=8)
     a = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -78,7 +78,7 @@ def main(argv=None) -> dict:
         out[kind] = {"dims": v.shape[1], "var_min": float(v.min()), "var_p01": float(v.flatten().quantile(0.01)),
                      "var_median": float(v.median()), "max_change_keras_eps": float(eps_effect(v).max()),
                      "median_change_keras_eps": float(eps_effect(v).median())}
-    dest = ROOT / "benchmarks" / "results" / f"batchnorm_eps_{a.name}.json"
+    dest = ROOT / "benchmarks" / "results" / "study" / f"batchnorm_eps_{a.name}.json"
     dest.write_text(json.dumps(out, indent=1) + "\n")
     print(json.dumps(out, indent=1))
     return out

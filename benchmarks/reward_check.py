@@ -8,7 +8,7 @@ uninformative" from "the learner never reached the states it would reward": this
 
     .venv/bin/python benchmarks/reward_check.py runs/learning/pend-to-cs/diffil_stable/seed0 --name pend-to-cs_stable
 
-Writes ``benchmarks/results/reward_check_<name>.json``: per group the mean learned reward per
+Writes ``benchmarks/results/study/reward_check_<name>.json``: per group the mean learned reward per
 step, the mean learned and true episode returns; the share of (expert, random) episode pairs
 whose learned reward per step is ordered as their true reward per step (0.5: no better than
 chance; per step because random episodes are shorter); and the rank correlation of the learned
@@ -75,7 +75,7 @@ def pole_state_bins(next_obs, per_step: dict, cos_index: int, vel_index: int) ->
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir")
-    p.add_argument("--name", required=True, help="result name: benchmarks/results/reward_check_<name>.json")
+    p.add_argument("--name", required=True, help="result name: benchmarks/results/study/reward_check_<name>.json")
     p.add_argument("--episodes", type=int, default=10, help="complete episodes scored per group (default 10)")
     p.add_argument("--expert-steps", type=int, default=None,
                    help="size of the target expert dataset scored (default: the run's budget.dataset_size; a "
@@ -135,7 +135,7 @@ def main(argv=None) -> dict:
     true_all = np.concatenate([v[1] for v in scored.values()])
     out["rank_correlation_all_episodes"] = float(spearmanr(learned_all, true_all).statistic) \
         if len(learned_all) > 2 and true_all.std() > 0 else None
-    path = ROOT / "benchmarks" / "results" / f"reward_check_{a.name}.json"
+    path = ROOT / "benchmarks" / "results" / "study" / f"reward_check_{a.name}.json"
     path.write_text(json.dumps(out, indent=2))
     print(json.dumps(out, indent=1))
     return out

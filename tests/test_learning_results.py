@@ -1,7 +1,9 @@
-"""The learning-evidence script's summaries: a stop reason survives re-summarising, the README
-table says each run's status, and the per-scenario figure is written."""
+"""Learning evidence (``recipes/results.py``, :mod:`torchrl_diffil.analysis.learning`): a run's
+result JSON and where it goes, a stop reason that survives re-summarising, the tables and
+figures drawn from result JSONs, and the generated blocks of the docs."""
 import importlib.util
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -10,13 +12,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture()
-def learning(tmp_path, monkeypatch):
-    spec = importlib.util.spec_from_file_location("learning_bench", ROOT / "benchmarks" / "learning.py")
+def results(tmp_path):
+    """``recipes/results.py`` as a module, its results directory in ``tmp_path``; ``results.cli``
+    runs one command (the summarize command sets the recipe's process defaults: restored after)."""
+    environ = dict(os.environ)
+    spec = importlib.util.spec_from_file_location("results_recipe", ROOT / "recipes" / "results.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    monkeypatch.setattr(mod, "RESULTS", tmp_path / "results")
-    monkeypatch.setattr(mod, "run_dir", lambda scenario, method, seed, tag="": tmp_path / "run" / f"seed{seed}")
-    return mod
+    mod.cli = lambda *args: mod.run(["--results", str(tmp_path / "results"), *map(str, args)])
+    yield mod
+    os.environ.clear()
+    os.environ.update(environ)
 
 
 def _metrics(epochs: int, planned: int = 300) -> dict:
@@ -27,94 +33,93 @@ def _metrics(epochs: int, planned: int = 300) -> dict:
             "env_steps": 1000 * epochs, "wall_time_s": 60.0 * epochs, "final_return_last10_mean": 5.0 * epochs,
             "final_eval": {"mean": 42.0, "epoch": epochs}, "history": history, "eval_returns": [10.0 * e for e in
                                                                                                   range(1, epochs + 1)],
-            "config": {}}
+            "config": {"scenario": {"id": "pend-to-pend"}, "method": "diffil"}}
 
 
-def _summarize(learning, tmp_path, epochs, *flags, planned=300):
-    (tmp_path / "run" / "seed0").mkdir(parents=True, exist_ok=True)
-    (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(_metrics(epochs, planned)))
-    a = learning.argparse.Namespace(scenario="pend-to-pend", method="diffil", seed=0, tag="t", stopped=None)
-    for f in flags:
-        a.stopped = f
-    assert learning.cmd_summarize(a, []) == 0
-    return json.loads((tmp_path / "results" / "learning_pend-to-pend_t.json").read_text())
+def _write_run(tmp_path, m: dict) -> Path:
+    run = tmp_path / "run" / "seed0"
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "metrics.json").write_text(json.dumps(m))
+    return run
 
 
-def test_summary_records_the_cpu_its_costs_were_measured_on(learning, tmp_path):
-    import os
+def _summarize(results, tmp_path, epochs, *flags, planned=300, kind="runs"):
+    run = _write_run(tmp_path, _metrics(epochs, planned))
+    stopped = [a for f in flags for a in ("--stopped", f)]
+    assert "wrote" in results.cli("summarize", run, "--tag", "t", "--kind", kind, *stopped)
+    return json.loads((tmp_path / "results" / kind / "learning_pend-to-pend_t.json").read_text())
 
+
+def test_summary_records_the_cpu_its_costs_were_measured_on(results, tmp_path):
     import torch
 
-    machine = _summarize(learning, tmp_path, 3)["machine"]
+    machine = _summarize(results, tmp_path, 3)["machine"]
     # the report's cost table prints it: the same run costs several times more on a CPU without bf16 kernels
     assert machine["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert machine["cpus"] == os.cpu_count() and "cpu" in machine
+    assert (tmp_path / "results" / "runs" / "learning_pend-to-pend_t.png").stat().st_size > 1000
 
 
-def test_stop_reason_is_kept_and_shown(learning, tmp_path, capsys):
-    assert _summarize(learning, tmp_path, 3)["stop_reason"] is None
-    assert _summarize(learning, tmp_path, 4, "target met")["stop_reason"] == "target met"
+def test_a_result_has_one_home(results, tmp_path):
+    """A name summarised among the runs is refused among the study's (and found by name)."""
+    from torchrl_diffil.analysis.learning import find_result
+
+    _summarize(results, tmp_path, 3)
+    with pytest.raises(SystemExit, match="already a result in .*runs"):
+        _summarize(results, tmp_path, 3, kind="study")
+    assert find_result("pend-to-pend_t", tmp_path / "results").parent.name == "runs"
+    with pytest.raises(FileNotFoundError, match="result 'nope': none of"):
+        find_result("nope", tmp_path / "results")
+
+
+def test_stop_reason_is_kept_and_shown(results, tmp_path):
+    assert _summarize(results, tmp_path, 3)["stop_reason"] is None
+    assert _summarize(results, tmp_path, 4, "target met")["stop_reason"] == "target met"
     # a later summary without --stopped keeps the reason; an empty one clears it
-    assert _summarize(learning, tmp_path, 4)["stop_reason"] == "target met"
-    capsys.readouterr()
-    learning.cmd_table(None, ["pend-to-pend_t"])
-    row = capsys.readouterr().out.strip().splitlines()[-1]
+    assert _summarize(results, tmp_path, 4)["stop_reason"] == "target met"
+    row = results.cli("table", "pend-to-pend_t").strip().splitlines()[-1]
     assert row.startswith("| pend-to-pend_t |") and row.endswith("| stopped: target met |")
-    assert _summarize(learning, tmp_path, 5, "")["stop_reason"] == ""
-    learning.cmd_table(None, ["pend-to-pend_t"])
-    assert capsys.readouterr().out.strip().endswith("| 5 of 300 epochs so far |")
+    assert _summarize(results, tmp_path, 5, "")["stop_reason"] == ""
+    assert results.cli("table", "pend-to-pend_t").strip().endswith("| 5 of 300 epochs so far |")
     # a reason given at a stop is dropped once a resumption completes the run
-    assert _summarize(learning, tmp_path, 6, "machine time")["stop_reason"] == "machine time"
-    assert _summarize(learning, tmp_path, 8, planned=8)["stop_reason"] is None
+    assert _summarize(results, tmp_path, 6, "machine time")["stop_reason"] == "machine time"
+    assert _summarize(results, tmp_path, 8, planned=8)["stop_reason"] is None
 
 
-def test_curves_figure(learning, tmp_path):
-    _summarize(learning, tmp_path, 6)
-    a = learning.argparse.Namespace(scenario="pend-to-pend")
-    assert learning.cmd_curves(a, ["pend-to-pend_t"]) == 0
-    assert (tmp_path / "results" / "curves_pend-to-pend.png").stat().st_size > 1000
+def test_curves_figure(results, tmp_path):
+    _summarize(results, tmp_path, 6)
+    results.cli("curves", "--scenario", "pend-to-pend", "pend-to-pend_t")
+    assert (tmp_path / "results" / "runs" / "curves_pend-to-pend.png").stat().st_size > 1000
 
 
-def test_hydra_options_go_before_the_overrides(learning):
-    options, overrides = learning._split_hydra_options(
-        ["budget=paper", "--config-dir", "my/conf", "seed=1", "-cd=other", "bf16=true"])
-    assert options == ["--config-dir", "my/conf", "-cd=other"]
-    assert overrides == ["budget=paper", "seed=1", "bf16=true"]
-
-
-def test_study_counts_exploited_epochs_and_marks_runs_before_the_check(learning, tmp_path, capsys):
-    _summarize(learning, tmp_path, 3)
-    capsys.readouterr()
-    learning.cmd_study(None, ["pend-to-pend_t"])
-    assert capsys.readouterr().out.strip().splitlines()[-1].endswith("| 0 of 3 | – |")  # no target-expert check yet
+def test_study_counts_exploited_epochs_and_marks_runs_before_the_check(results, tmp_path):
+    _summarize(results, tmp_path, 3, kind="study")
+    assert results.cli("study", "pend-to-pend_t").strip().splitlines()[-1].endswith("| 0 of 3 | – |")  # no check yet
     m = _metrics(3)
     for row in m["history"]:
         row["reward/expert_per_step"] = 0.2
     m["history"][1]["health/verdict"] = "reward exploited (learner 1.3/step vs target expert 0.2, at 10% ...)"
-    (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(m))
-    a = learning.argparse.Namespace(scenario="pend-to-pend", method="diffil", seed=0, tag="t", stopped=None)
-    learning.cmd_summarize(a, [])
-    capsys.readouterr()
-    learning.cmd_study(None, ["pend-to-pend_t"])
-    assert capsys.readouterr().out.strip().splitlines()[-1].endswith("| 1 of 3 | 1 |")
+    results.cli("summarize", _write_run(tmp_path, m), "--tag", "t", "--kind", "study")
+    assert results.cli("study", "pend-to-pend_t").strip().splitlines()[-1].endswith("| 1 of 3 | 1 |")
     # as it stood at epoch 1: one epoch, its running mean, no exploited epoch yet
-    learning.cmd_study(learning.argparse.Namespace(upto=1), ["pend-to-pend_t"])
-    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("| pend-to-pend_t | 0 | 1 | 5.0 | – |")
+    last = results.cli("study", "--upto", "1", "pend-to-pend_t").strip().splitlines()[-1]
+    assert last.startswith("| pend-to-pend_t | 0 | 1 | 5.0 | – |")
+    results.cli("study-plot", "--scenario", "pend-to-pend", "pend-to-pend_t")
+    assert (tmp_path / "results" / "study" / "study_pend-to-pend.png").stat().st_size > 1000
 
 
-def test_report_reads_result_jsons_once_the_run_directory_is_gone(learning, tmp_path):
+def test_report_reads_result_jsons_once_the_run_directory_is_gone(results, tmp_path):
     """recipes/report.py on committed result JSONs: the same cell and cost as on the run itself."""
     from torchrl_diffil.analysis import report as R
 
     m = _metrics(12)  # planned 300: an incomplete run
     m["history"][-1]["memory/peak_rss_mib"] = 2048.0
-    m["config"] = {"budget": {"name": "paper"}, "device": "cpu", "bf16": False, "threads_model": 1, "threads_rl": 1}
-    (tmp_path / "run" / "seed0").mkdir(parents=True)
-    (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(m))
-    a = learning.argparse.Namespace(scenario="pend-to-pend", method="diffil", seed=0, tag="t", stopped=None)
-    assert learning.cmd_summarize(a, []) == 0
-    result = tmp_path / "results" / "learning_pend-to-pend_t.json"
-    from_run = R.write_report([tmp_path / "run" / "seed0"], tmp_path / "a")
+    m["config"] = {**m["config"], "budget": {"name": "paper"}, "device": "cpu", "bf16": False, "threads_model": 1,
+                   "threads_rl": 1}
+    run = _write_run(tmp_path, m)
+    results.cli("summarize", run, "--tag", "t")
+    result = tmp_path / "results" / "runs" / "learning_pend-to-pend_t.json"
+    from_run = R.write_report([run], tmp_path / "a")
     import shutil
 
     shutil.rmtree(tmp_path / "run")
@@ -128,16 +133,15 @@ def test_report_reads_result_jsons_once_the_run_directory_is_gone(learning, tmp_
     assert cost_row in (tmp_path / "b" / "cost.md").read_text()
 
 
-def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_identically(learning, tmp_path,
-                                                                                       monkeypatch):
-    """``summarize --same-as``: a run whose target is a registered copy of a paper env's view is
+def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_identically(tmp_path, monkeypatch):
+    """``check_same_as``: a run whose target is a registered copy of a paper env's view is
     grouped with that scenario's runs (at today's rendering), after a frame-by-frame check; a
     different view or other hyperparameters are refused, naming the difference."""
     import yaml
 
+    from torchrl_diffil.analysis.learning import check_same_as, summarize_run
     from torchrl_diffil.envs import registered_env_ids, unregister_env
 
-    learning.SAME_AS_STEPS = 20  # the module is loaded per test: no reset needed
     camera = {"lookat": [0.0, 0.0, 0.6], "distance": 1.35 / 0.8284, "azimuth": 90.0, "elevation": 0.0}
     entry = {"dm_control": {"domain": "pendulum", "task": "swingup"}, "state_dim": 3, "action_dim": 1,
              "image_size": 32, "expert_episode_length": 1000, "random_episode_length": 200, "family": "pendulum",
@@ -145,7 +149,8 @@ def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_iden
     envs = tmp_path / "envs.yaml"
     envs.write_text(yaml.safe_dump({"envs": [{**entry, "id": "pend_copy", "camera": camera},
                                              {**entry, "id": "pend_wide", "camera": {**camera, "distance": 3.0}}]}))
-    ref = yaml.safe_load((ROOT / "recipes" / "config" / "scenario" / "pend-to-pend.yaml").read_text())
+    scenarios = ROOT / "recipes" / "config" / "scenario"
+    ref = yaml.safe_load((scenarios / "pend-to-pend.yaml").read_text())
 
     def summarize(target, descriptions=None, **changes):
         m = _metrics(3)
@@ -153,12 +158,8 @@ def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_iden
         m["render_revisions"] = {"pend": 1, target: 1}
         if descriptions is not None:
             m["env_descriptions"] = descriptions
-        (tmp_path / "run" / "seed0").mkdir(parents=True, exist_ok=True)
-        (tmp_path / "run" / "seed0" / "metrics.json").write_text(json.dumps(m))
-        a = learning.argparse.Namespace(scenario=f"pend-to-{target}", method="diffil", seed=0, tag="v", stopped=None,
-                                        same_as="pend-to-pend")
-        learning.cmd_summarize(a, [])
-        return json.loads((tmp_path / "results" / f"learning_pend-to-{target}_v.json").read_text())
+        same = check_same_as(m, "pend-to-pend", scenarios, ROOT, steps=20)
+        return summarize_run(_write_run(tmp_path, m), tmp_path / "r.json", tag="v", same_as=same)
 
     try:
         r = summarize("pend_copy")
@@ -170,30 +171,48 @@ def test_a_view_copy_is_reported_as_the_paper_scenario_only_when_it_renders_iden
 
         r = summarize("pend_copy", descriptions={"pend_copy": registered_description("pend_copy")})
         assert r["same_as"]["envs"]["pend_copy"]["description_recorded_by_run"]
-        with pytest.raises(SystemExit, match="pend_copy is registered differently today"):
+        with pytest.raises(ValueError, match="pend_copy is registered differently today"):
             summarize("pend_copy", descriptions={"pend_copy": "another camera"})
         monkeypatch.setitem(RENDER_REVISIONS, "pend", 2)  # pend re-rendered after the run
         r = summarize("pend_copy")
         assert r["render_revisions"]["pend"] == 1  # the source the run used itself: the rendering it saw
-        with pytest.raises(SystemExit, match="env pend_wide is not pend"):
+        with pytest.raises(ValueError, match="env pend_wide is not pend"):
             summarize("pend_wide")
-        with pytest.raises(SystemExit, match="hyperparameters differ.*lambda_disc"):
+        with pytest.raises(ValueError, match="hyperparameters differ.*lambda_disc"):
             summarize("pend_copy", lambda_disc=1.0)
-        with pytest.raises(SystemExit, match="hyperparameters differ.*target_shifts"):
+        with pytest.raises(ValueError, match="hyperparameters differ.*target_shifts"):
             summarize("pend_copy", target_shifts=[{"colour": "brg"}])
     finally:
         for env_id in registered_env_ids():
             unregister_env(env_id)
 
 
-def test_generated_blocks_are_replaced_by_their_commands_table_only(learning):
+def test_generated_blocks_are_replaced_by_their_commands_table_only(results, tmp_path):
+    from torchrl_diffil.analysis.learning import regenerate
+
     text = ("intro\n<!-- generated by: make table -->\nold | row\n<!-- end of generated table -->\nkept\n"
             "<!-- generated by: other -->\n<!-- end of generated table -->\n")
     outputs = {"make table": "| a |\n| 1 |\n\nruns in each cell: ...\n", "other": "| b |\n"}
-    new = learning.regenerate(text, run=outputs.__getitem__)
+    new = regenerate(text, outputs.__getitem__)
     assert new == ("intro\n<!-- generated by: make table -->\n| a |\n| 1 |\n<!-- end of generated table -->\nkept\n"
                    "<!-- generated by: other -->\n| b |\n<!-- end of generated table -->\n")
-    assert learning.regenerate(new, run=outputs.__getitem__) == new
+    assert regenerate(new, outputs.__getitem__) == new
+    # a block's command runs in-process, and only as one of recipes/results.py's own
+    with pytest.raises(ValueError, match="must be one of"):
+        results.render("rm -rf /")
+    with pytest.raises(ValueError, match="must be one of"):
+        results.render(f"{results.COMMAND} tables")
+
+
+def test_every_generated_block_of_the_docs_is_up_to_date(results, tmp_path, monkeypatch):
+    """``recipes/results.py tables`` on the committed results changes no file: no table in the
+    README or the docs was typed by hand or left behind its results."""
+    from torchrl_diffil.analysis.learning import regenerate
+
+    monkeypatch.setattr(results, "REPORT_DIR", tmp_path / "report")  # the report's files: not the checkout's
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]:
+        text = path.read_text()
+        assert regenerate(text, results.render) == text, path
 
 
 def test_reward_check_splits_steps_by_the_poles_true_state():

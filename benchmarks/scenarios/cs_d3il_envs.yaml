@@ -1,4 +1,4 @@
-# A screen of the stability study (docs/stability.md): the cartpole as D3IL's environment code
+# A screen of the stability study (docs/notes/2026-12-18-stability-study.md): the cartpole as D3IL's environment code
 # (sunghochoi122/D3IL, envs/envs.py, DMCartPoleSwingUpEnv, which the DIFF-IL paper's DMC tasks
 # follow) renders it: the camera follows the cart (track_camera=True there) and shows a 2.5 m span
 # (dm_control's "fixed" camera 4 m away, a 64 px render cropped to its central 48 px), so the
@@ -6,8 +6,8 @@
 # Same physics, task, size and expert as cs; the paper env cs renders so too since its rendering
 # revision 2 (envs/registry.py: pixel-identical frames), it was a fixed 3.8 m view before.
 # Run from the repository root (the expert path is relative to it):
-#   .venv/bin/python benchmarks/learning.py run --scenario pend-to-cs_d3il_view --tag stable -- \
-#       --config-dir benchmarks/scenarios envs=benchmarks/scenarios/cs_d3il_envs.yaml budget=paper
+#   .venv/bin/python recipes/diffil.py --config-dir benchmarks/scenarios scenario=pend-to-cs_d3il_view \
+#       envs=benchmarks/scenarios/cs_d3il_envs.yaml budget=paper out_dir=runs/learning/pend-to-cs_d3il_view/diffil_stable/seed0
 envs:
   - id: cs_d3il
     name: CS (D3IL's view)

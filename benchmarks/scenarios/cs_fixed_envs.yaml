@@ -1,9 +1,9 @@
 # The cartpole as the paper env `cs` rendered it until its rendering revision 2 (envs/registry.py,
 # RENDER_REVISIONS): a fixed camera with a 3.8 m span, centred on the rail. The pend-to-cs and
-# cs-to-pend runs of docs/stability.md made before that revision used this view; register it to
-# reproduce them (docs/stability.md, "D3IL's view, measured"):
-#   .venv/bin/python benchmarks/learning.py run --scenario pend-to-cs_fixed_view --tag stable -- \
-#       --config-dir benchmarks/scenarios envs=benchmarks/scenarios/cs_fixed_envs.yaml budget=paper
+# cs-to-pend runs of the stability study made before that revision used this view; register it to
+# reproduce them (docs/notes/2026-12-18-stability-study.md, "D3IL's view, measured"):
+#   .venv/bin/python recipes/diffil.py --config-dir benchmarks/scenarios scenario=pend-to-cs_fixed_view \
+#       envs=benchmarks/scenarios/cs_fixed_envs.yaml budget=paper out_dir=runs/learning/pend-to-cs_fixed_view/diffil_stable/seed0
 envs:
   - id: cs_fixed
     name: CS (fixed camera)

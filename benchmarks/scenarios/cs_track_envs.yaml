@@ -1,10 +1,10 @@
-# A screen of the stability study (docs/stability.md): the cartpole seen by a camera that follows
+# A screen of the stability study (docs/notes/2026-12-18-stability-study.md): the cartpole seen by a camera that follows
 # the cart, so the pole's pivot stays centred as the pendulum's does (the paper's "DMC Pendulums fix
 # one end of the pole to a central pivot"). Same physics, task, size and expert as cs; only the
 # camera differs (cs until its rendering revision 2: a fixed camera, 3.8 m span; since: D3IL's view).
 # Run from the repository root (the expert path is relative to it):
-#   .venv/bin/python benchmarks/learning.py run --scenario pend-to-cs_track_view --tag stable -- \
-#       --config-dir benchmarks/scenarios envs=benchmarks/scenarios/cs_track_envs.yaml budget=paper
+#   .venv/bin/python recipes/diffil.py --config-dir benchmarks/scenarios scenario=pend-to-cs_track_view \
+#       envs=benchmarks/scenarios/cs_track_envs.yaml budget=paper out_dir=runs/learning/pend-to-cs_track_view/diffil_stable/seed0
 envs:
   - id: cs_track
     name: CS (cart-centred camera)

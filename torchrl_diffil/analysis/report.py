@@ -2,7 +2,7 @@
 
 ``python recipes/report.py <runs...> --out <dir>`` (or :func:`write_report`) searches the
 given paths for ``metrics.json`` files written by ``recipes/diffil.py`` (and takes, given by
-name, the result JSONs ``benchmarks/learning.py summarize`` writes of long runs, whose run
+name, the result JSONs ``recipes/results.py summarize`` writes of long runs, whose run
 directories may be gone), groups the runs by (scenario, method, budget) as recorded **in** the
 file (never from the path), and writes
 

@@ -26,7 +26,7 @@ _REQUIRED = ("scenario", "method", "seed", "eval_returns", "history")
 
 
 def _as_metrics(m: dict) -> dict:
-    """A learning result JSON (``benchmarks/learning.py summarize``: the run's metrics with its
+    """A learning result JSON (``recipes/results.py summarize``: the run's metrics with its
     per-epoch rows under ``per_epoch``) read as the run's ``metrics.json``; other dicts as they are."""
     if isinstance(m, dict) and "history" not in m and isinstance(m.get("per_epoch"), list):
         return {**m, "history": m["per_epoch"]}

@@ -1,0 +1,306 @@
+"""Learning evidence: a run directory summarised into a small result JSON that outlives it, and
+the tables and figures drawn from such JSONs (the command line: ``recipes/results.py``).
+
+A result JSON (``learning_<scenario>[_<method>][_<tag>][_s<seed>].json``) keeps a run's returns
+per epoch, its health rows (:data:`PER_EPOCH_KEYS`), config, machine, the target's random and
+expert returns and the paper's numbers, and why it stopped. Result files live in a results
+directory's ``runs/`` (runs made to be reported) or ``study/`` (screens, forks, history).
+"""
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+__all__ = ["PER_EPOCH_KEYS", "RESULT_KINDS", "result_name", "find_result", "load_results", "summarize_run",
+           "check_same_as", "runs_table", "study_table", "study_figure", "curves_figure", "regenerate"]
+
+#: what a result JSON keeps of each epoch (the run's metrics.json keeps everything)
+PER_EPOCH_KEYS = (
+    "epoch", "env_steps", "eval/return", "eval/last10_mean", "eval/final_mean", "time/epoch_s", "time/wall_s",
+    "model/wasserstein_frame", "model/wasserstein_seq", "model/gradient_penalty",
+    "model/acc_seq_source_expert", "model/acc_seq_target_learner", "model/frame_label_target_learner",
+    "reward/mean", "reward/std", "reward/frac_near_zero", "reward/frac_near_max", "reward/frac_near_min",
+    "reward/corr_true",
+    "labels/max_mode_gap", "labels/product_target_learner_eval", "labels/product_target_learner_train",
+    "labels/product_source_expert_eval", "grad_encoder/generator", "grad_encoder/reconstruction",
+    "grad_encoder/consistency", "grad_encoder/label_seq", "features/frame_std", "features/seq_std",
+    "features/frame_gap_se_tl", "features/seq_gap_se_tl", "features/frame_var_min", "features/seq_var_min",
+    "reward/learner_per_step", "reward/expert_per_step",
+    "reward/true_progress", "reward/random_per_step", "labels/product_target_random_eval",
+    "labels/product_source_random_eval", "memory/peak_rss_mib", "health/flags", "health/verdict",
+    # the learner's side, for telling a SAC collapse from a reward failure; the model phase's share of the cost
+    "sac/alpha", "sac/entropy", "time/model_s", "diffil/frozen",
+)
+#: the sub-directories of a results directory: runs made to be reported, and screens, forks, history
+RESULT_KINDS = ("runs", "study")
+#: steps of the seeded episode on which :func:`check_same_as` compares two envs frame by frame
+SAME_AS_STEPS = 200
+
+
+def result_name(scenario: str, method: str, tag: str = "", seed: int = 0) -> str:
+    """``<scenario>[_<method>][_<tag>][_s<seed>]``: the method unless DIFF-IL, the seed unless 0."""
+    return scenario + (f"_{method}" if method != "diffil" else "") + (f"_{tag}" if tag else "") + \
+        (f"_s{seed}" if seed else "")
+
+
+def find_result(name: str, results_dir: Path) -> Path:
+    """The result JSON of ``name`` in ``results_dir``'s ``runs/`` or ``study/``."""
+    paths = [Path(results_dir) / kind / f"learning_{name}.json" for kind in RESULT_KINDS]
+    found = [p for p in paths if p.exists()]
+    if len(found) != 1:
+        raise FileNotFoundError(f"result {name!r}: {'none' if not found else 'two'} of "
+                                f"{', '.join(str(p) for p in paths)}")
+    return found[0]
+
+
+def load_results(names: Iterable[str], results_dir: Path) -> list[tuple[str, dict]]:
+    return [(n, json.loads(find_result(n, results_dir).read_text())) for n in names]
+
+
+def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | None = None,
+                  same_as: dict | None = None, machine: dict | None = None) -> dict:
+    """Writes the result JSON ``out`` (and the learning curve beside it, ``.png``) of the run in
+    ``run_dir``; returns it. ``stopped``: why the run stopped before its planned epochs, kept by
+    later summaries of the same run until a resumption completes it (``""`` clears it).
+    ``same_as``: :func:`check_same_as`'s record, to report a view copy's run as a paper scenario's."""
+    from ..data.experts import expert_info
+    from ..envs.scenarios import scenario_envs
+    from ..trainers.health import health_summary
+    from .curves import plot_learning_curve
+    from .paper import PAPER_RESULTS
+
+    m = json.loads((Path(run_dir) / "metrics.json").read_text())
+    method = m["config"].get("method", m.get("method", "diffil"))
+    scenario = same_as["scenario"] if same_as else m["config"]["scenario"]["id"]
+    target = scenario_envs(scenario)[1]
+    refs = {}
+    try:
+        info = expert_info(target)
+        refs = {"target expert": info["expert_return_mean"], "target random policy": info["random_return_mean"]}
+    except FileNotFoundError:
+        pass
+    paper = PAPER_RESULTS.get(scenario, {})  # none for the same-domain sanity scenarios
+    render_revisions = m.get("render_revisions", {})
+    if same_as:  # the run is reported as the paper scenario's, at its envs' current renderings
+        render_revisions = {**render_revisions, **same_as["render_revisions"]}
+    summary = {
+        "scenario": scenario, "method": method, "tag": tag, "seed": m["seed"],
+        "epochs_done": m["epochs_done"], "epochs_planned": m["epochs_planned"],
+        "complete": m["epochs_done"] >= m["epochs_planned"], "env_steps": m["env_steps"],
+        "wall_time_s": m["wall_time_s"], "final_return_last10_mean": m["final_return_last10_mean"],
+        "best_epoch_return": max((r["eval/return"] for r in m["history"] if "eval/return" in r), default=None),
+        # the summary is recomputed from the epochs' flags with the current definitions
+        "final_eval": m.get("final_eval"), "health": health_summary(m["history"]),
+        "per_epoch": [{k: r[k] for k in PER_EPOCH_KEYS if k in r} for r in m["history"]],
+        "eval_returns": m["eval_returns"], "references": refs,
+        "paper": {k: paper[k] for k in ("diffil", "d3il", method) if k in paper},
+        "config": m["config"], "render_revisions": render_revisions,
+        **({"same_as": same_as} if same_as else {}),
+        "machine": machine or {},
+    }
+    out = Path(out)
+    previous = json.loads(out.read_text()).get("stop_reason") if out.exists() else None
+    summary["stop_reason"] = stopped if stopped is not None else (None if summary["complete"] else previous)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(summary, indent=2))
+    if "diffil" in paper:
+        refs = {**refs, "paper DIFF-IL": paper["diffil"][0]}
+    plot_learning_curve(m, out.with_suffix(".png"), refs)
+    return summary
+
+
+def check_same_as(m: dict, scenario: str, scenario_dir: Path, base_dir: Path, steps: int = SAME_AS_STEPS) -> dict:
+    """Whether a run of a view variant (a user scenario whose envs file registers a copy of a
+    paper env) may be reported as a run of the paper scenario ``scenario``: its scenario
+    hyperparameters must be ``scenario_dir/<scenario>.yaml``'s and each of its envs that differs
+    by id must render and step identically to the paper env
+    (:func:`~torchrl_diffil.envs.same_rendering` over one seeded episode). Returns the record the
+    result keeps; raises ``ValueError`` naming the difference otherwise. ``base_dir``: what a
+    relative ``envs`` path in the run's config is relative to."""
+    import yaml
+
+    from ..envs import changed_registrations, render_revision, same_rendering
+    from ..envs.scenarios import is_paper_scenario, scenario_envs
+    from ..trainers.run import register_config_envs
+
+    if not is_paper_scenario(scenario):
+        raise ValueError(f"--same-as {scenario}: not one of the paper's scenarios")
+    run_s = m["config"]["scenario"]
+    # the paper scenarios' files name no visual shifts: a copy must have none either
+    unshifted = {"source_shifts": [], "target_shifts": []}
+    ref = {**unshifted, **yaml.safe_load((Path(scenario_dir) / f"{scenario}.yaml").read_text())}
+    run_values = {k: run_s.get(k, unshifted.get(k)) for k in ref}
+    differ = {k: (run_values[k], v) for k, v in ref.items() if k not in ("id", "source", "target") and run_values[k] != v}
+    if differ:
+        raise ValueError(f"--same-as {scenario}: the run's scenario hyperparameters differ (run, {scenario}): {differ}")
+    envs = m["config"].get("envs")
+    register_config_envs(str(Path(base_dir) / envs) if isinstance(envs, str) and not Path(envs).is_absolute() else envs)
+    recorded = m.get("env_descriptions")  # absent in runs made before it was recorded
+    pairs = list(zip((run_s["source"], run_s["target"]), scenario_envs(scenario)))
+    used_directly = {mine for mine, theirs in pairs if mine == theirs}  # these keep the revision the run saw
+    checks, revisions = {}, {}
+    for mine, theirs in pairs:
+        if mine == theirs:
+            continue
+        for then, now in changed_registrations(recorded or {}, [mine]).values():
+            raise ValueError(f"--same-as {scenario}: env {mine} is registered differently today than when the run "
+                             f"ran (then: {then}; now: {now}): the check would not be of the run's view")
+        check = same_rendering(mine, theirs, steps=steps, seed=0)
+        if not check["same"]:
+            raise ValueError(f"--same-as {scenario}: env {mine} is not {theirs}: {check}")
+        checks[mine] = {"as": theirs, "description_recorded_by_run": recorded is not None, **check}
+        if theirs not in used_directly:
+            revisions[theirs] = render_revision(theirs)
+    return {"scenario": scenario, "run_scenario": run_s["id"], "envs": checks, "render_revisions": revisions}
+
+
+def _status(r: dict) -> str:
+    if r.get("complete"):
+        return "complete"
+    return f"stopped: {r['stop_reason']}" if r.get("stop_reason") else \
+        f"{r['epochs_done']} of {r['epochs_planned']} epochs so far"
+
+
+def runs_table(results: list[tuple[str, dict]]) -> str:
+    """One row per result: what it ran, its paper measure, its last 10-episode mean, its health
+    over the last 20 epochs, the target's references and the paper's numbers, its status."""
+    from ..objectives import method_label
+
+    def fmt(p):
+        return f"{p[0]:.1f} ± {p[1]:.1f}" if p else "—"
+
+    lines = ["| run | method | seed | epochs done | learner env steps | wall time | mean of last 10 eval episodes "
+             "| 10-episode mean (epoch) | healthy last 20 epochs | target random / expert | paper, this method "
+             "| paper DIFF-IL | paper D3IL | run status |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, r in results:
+        refs, paper = r["references"], r["paper"]
+        ref = f"{refs.get('target random policy', float('nan')):.1f} / {refs.get('target expert', float('nan')):.1f}"
+        fe = r.get("final_eval")
+        final = f"{fe['mean']:.1f} ({fe['epoch']})" if fe else "–"
+        # runs from before the health diagnostics have no health summary
+        health = r.get("health")
+        healthy = "–" if not health or not health.get("flags_all") and health.get("corr_true_last_mean") is None \
+            else ("yes" if health["healthy_last"] else "no")
+        method = r.get("method", "diffil")
+        own = ("= DIFF-IL" if method == "diffil" else fmt(paper.get(method))) if paper else "— (sanity run)"
+        lines.append(f"| {name} | {method_label(method)} | {r['seed']} | {r['epochs_done']} | {r['env_steps']:,} "
+                     f"| {r['wall_time_s'] / 60:.0f} min | {r['final_return_last10_mean']:.1f} | {final} "
+                     f"| {healthy} | {ref} | {own} | {fmt(paper.get('diffil')) if paper else '—'} "
+                     f"| {fmt(paper.get('d3il'))} | {_status(r)} |")
+    return "\n".join(lines) + "\n"
+
+
+def study_table(results: list[tuple[str, dict]], upto: int | None = None) -> str:
+    """The stability study's view of each result (its critics, labels, reward and flags); with
+    ``upto`` every run as it stood at that epoch (screens beside longer runs at equal epochs)."""
+    from ..trainers.health import is_failure
+
+    def fmt(v, f="{:.2f}"):
+        return "–" if v is None else f.format(v)
+
+    lines = ["| run | seed | epochs | last-10 mean | 10-episode mean (epoch) | max W_seq | max GP | mean label-mode gap "
+             "| reward near 0 (mean share) | corr. with true reward (last 10 ep.) | epochs flagged: failures "
+             "| of which reward exploited |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, r in results:
+        rows = [x for x in r["per_epoch"] if upto is None or x["epoch"] <= upto]
+        last10 = r["final_return_last10_mean"] if upto is None else rows[-1]["eval/last10_mean"]
+        fe = r.get("final_eval")
+        if upto is not None:  # the last 10-episode evaluation up to that epoch
+            fe = next(({"mean": x["eval/final_mean"], "epoch": x["epoch"]} for x in reversed(rows)
+                       if x.get("eval/final_mean") is not None), None)
+
+        def col(key, rows=rows):
+            return [x[key] for x in rows if x.get(key) is not None]
+
+        final = f"{fe['mean']:.1f} ({fe['epoch']})" if fe else "–"
+        corr = col("reward/corr_true", rows[-10:])
+        gaps, zeros = col("labels/max_mode_gap"), col("reward/frac_near_zero")
+        # recomputed from the verdicts: health/failed was written with the definitions of its day
+        verdicts = [[f.strip() for f in x.get("health/verdict", "").split(";")] for x in rows]
+        failures = sum(1 for v in verdicts if any(is_failure(f) for f in v))
+        # '–' for runs that predate the target-expert check
+        exploited = (sum(1 for v in verdicts if any(f.startswith("reward exploited") for f in v))
+                     if col("reward/expert_per_step") else None)
+        lines.append(f"| {name} | {r['seed']} | {len(rows)} | {last10:.1f} | {final} "
+                     f"| {fmt(max(col('model/wasserstein_seq'), default=None), '{:.3g}')} "
+                     f"| {fmt(max(col('model/gradient_penalty'), default=None), '{:.3g}')} "
+                     f"| {fmt(sum(gaps) / len(gaps) if gaps else None)} "
+                     f"| {fmt(sum(zeros) / len(zeros) if zeros else None)} "
+                     f"| {fmt(sum(corr) / len(corr) if corr else None)} | {failures} of {len(rows)} "
+                     f"| {fmt(exploited, '{}')} |")
+    return "\n".join(lines) + "\n"
+
+
+def study_figure(results: list[tuple[str, dict]], out: Path) -> Path:
+    """The running last-10 mean, the sequence critic's estimate, the GP and the learned reward's
+    correlation with the true one, per epoch, one line per result."""
+    from .plotting import figure_factory, save_figure
+
+    fig, axes = figure_factory().subplots(1, 4, figsize=(17, 3.6))
+    panels = (("eval/last10_mean", "last-10 mean return", False),
+              ("model/wasserstein_seq", "W_seq (critic estimate)", True),
+              ("model/gradient_penalty", "gradient penalty", True),
+              ("reward/corr_true", "corr(learned, true reward)", False))
+    for name, r in results:
+        for ax, (key, title, log) in zip(axes, panels):
+            pts = [(x["epoch"], x[key]) for x in r["per_epoch"] if x.get(key) is not None]
+            if pts:
+                ax.plot(*zip(*pts), label=name, lw=1.2)
+            ax.set_title(title, fontsize=9)
+            ax.set_xlabel("epoch")
+            if log:
+                ax.set_yscale("symlog", linthresh=1.0)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, out)
+
+
+def curves_figure(results: list[tuple[str, dict]], scenario: str, out: Path) -> Path:
+    """One scenario's learning curves: per result the evaluation return per epoch (thin), its
+    running last-10 mean (thick) and the 10-episode means (◆), with the target's random and
+    expert returns and the paper's DIFF-IL number."""
+    from ..objectives import method_label
+    from .plotting import figure_factory, save_figure
+    from .results import earlier_renderings
+
+    fig, ax = figure_factory().subplots(figsize=(7, 4))
+    refs = {}
+    for i, (_, r) in enumerate(results):
+        rows = [x for x in r["per_epoch"] if x.get("eval/return") is not None]
+        label = f"{method_label(r.get('method', 'diffil'))}, seed {r['seed']}" + (f" ({r['tag']})" if r.get("tag") else "")
+        if r["scenario"] != scenario:  # e.g. a shifted variant of the scenario beside it
+            label = f"{r['scenario']}: {label}"
+        # a run on an env's earlier rendering, as the report labels its cells
+        label += "".join(f"; {e} rendering {rev}" for e, rev in earlier_renderings(r).items())
+        ax.plot([x["epoch"] for x in rows], [x["eval/return"] for x in rows], lw=0.6, alpha=0.45, color=f"C{i}")
+        ax.plot([x["epoch"] for x in rows], [x["eval/last10_mean"] for x in rows], lw=2, color=f"C{i}", label=label)
+        finals = [(x["epoch"], x["eval/final_mean"]) for x in r["per_epoch"] if x.get("eval/final_mean") is not None]
+        if finals:
+            ax.plot(*zip(*finals), ls="none", marker="D", ms=4, color=f"C{i}")
+        refs = refs or {**r["references"], **({"paper DIFF-IL": r["paper"]["diffil"][0]} if "diffil" in r["paper"] else {})}
+    for j, (label, value) in enumerate(refs.items()):
+        ax.axhline(value, ls="--", lw=1, color="0.4" if "random" in label else f"C{len(results) + j}",
+                   label=f"{label}: {value:.1f}")
+    ax.set_xlabel("epoch (1,000 learner env steps each)")
+    ax.set_ylabel("evaluation return (true target reward)")
+    ax.set_title(f"{scenario}: evaluation return (thin), last-10 mean (thick), 10-episode means (◆)", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return save_figure(fig, out)
+
+
+_GENERATED = re.compile(r"(<!-- generated by: (?P<cmd>.+?) -->\n)(?P<body>.*?)(<!-- end of generated table -->)", re.S)
+
+
+def regenerate(text: str, render: Callable[[str], str]) -> str:
+    """``text`` with every generated block (``<!-- generated by: CMD -->`` ... ``<!-- end of
+    generated table -->``) replaced by ``render(CMD)`` up to its first blank line (the table)."""
+    def output(cmd: str) -> str:
+        return render(cmd).split("\n\n", 1)[0].strip("\n") + "\n"
+
+    return _GENERATED.sub(lambda g: g.group(1) + output(g.group("cmd")) + g.group(4), text)
