@@ -61,7 +61,10 @@ def summarize(a) -> str:
         except ValueError as err:
             sys.exit(str(err))
     out = a.results / a.kind / f"learning_{name}.json"
-    s = summarize_run(a.run_dir, out, tag=a.tag, stopped=a.stopped, same_as=same_as, machine=machine_info())
+    if a.failure and a.stopped is None:
+        sys.exit("--failure needs --stopped REASON: why the run stopped")
+    s = summarize_run(a.run_dir, out, tag=a.tag, stopped=a.stopped, failure=a.failure, same_as=same_as,
+                      machine=machine_info())
     keys = ("scenario", "tag", "seed", "epochs_done", "env_steps", "wall_time_s", "final_return_last10_mean",
             "best_epoch_return", "stop_reason", "final_eval", "health")
     return json.dumps({k: s[k] for k in keys}, indent=1) + f"\nwrote {out}\n"
@@ -140,6 +143,8 @@ def parser() -> argparse.ArgumentParser:
                    help="runs: made to be reported; study: a screen, fork or history")
     s.add_argument("--stopped", default=None, metavar="REASON",
                    help="why the run stopped before its planned epochs (kept by later summaries; '' clears)")
+    s.add_argument("--failure", action="store_true",
+                   help="with --stopped: the run stopped for a failure (the fixed-budget protocol counts it at the stop)")
     s.add_argument("--same-as", default=None, metavar="SCENARIO",
                    help="report a view variant's run as this paper scenario's, once its envs are checked to render "
                         "and step identically (the result keeps the run's own scenario id)")

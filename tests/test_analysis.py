@@ -516,3 +516,40 @@ def test_equal_steps_pairs_a_run_with_the_reference_run_of_its_rendering_and_rea
     assert "| Pend-to-CS | D3IL | 0 | 5,000 | 1.00 | 500.00 | quick, 8 epochs |" in table
     gwil = run("gwil", [0.0] * 5, {}, "gwil")  # state-based: compared with a run on today's renderings
     assert reference_run([old_view, fits], gwil) is fits
+
+
+def test_the_fixed_budget_protocol_counts_whole_budgets_and_failures_only(tmp_path):
+    """Four pend-to-cs runs of one budget: three ran it whole, one stopped on success (left out),
+    one stopped for a failure (counted at its stop). Mean, learned seeds, IQM and the last third
+    against a hand computation."""
+    from torchrl_diffil.analysis.results import find_runs
+    from torchrl_diffil.analysis.tables import iqm_with_ci, protocol_table, run_protocol
+
+    final = {0: [700.0] * 9, 1: [800.0] * 9, 2: [20.0] * 9}  # 10-episode means at epochs 1..9
+    for seed, means in final.items():
+        m = _write_metrics(tmp_path / f"s{seed}", "pend-to-cs", "diffil", seed, [means[0]] * 18, per_epoch=2)
+        for row, v in zip(m["history"], means):
+            row["eval/final_mean"] = v
+        m["references"] = {"target random policy": 25.8}
+        (tmp_path / f"s{seed}" / "metrics.json").write_text(json.dumps(m))
+    stopped = _write_metrics(tmp_path / "s3", "pend-to-cs", "diffil", 3, [900.0] * 8, epochs_planned=9)
+    failed = _write_metrics(tmp_path / "s4", "pend-to-cs", "diffil", 4, [1.0] * 8, epochs_planned=9)
+    failed["stopped_for_failure"], failed["references"] = True, {"target random policy": 25.8}
+    (tmp_path / "s4" / "metrics.json").write_text(json.dumps(failed))
+    runs = find_runs([tmp_path])
+    p = {int(m["seed"]): run_protocol(m) for m in runs}
+    assert [p[k]["counts"] for k in range(5)] == [True, True, True, False, True]
+    assert not stopped.get("stopped_for_failure")
+    # the last third of 9 planned epochs: epochs 7-9
+    assert p[1]["last_third_mean"] == 800.0 and p[1]["last_third_evaluations"] == 3 and p[1]["holds"]
+    assert p[4]["last_third_mean"] is None and p[4]["value"] == 1.0
+    values = [700.0, 800.0, 20.0, 1.0]
+    iqm, low, high = iqm_with_ci(values)
+    assert iqm == pytest.approx((20.0 + 700.0) / 2)  # the middle half of four runs
+    assert low <= iqm <= high
+    row = protocol_table(runs).splitlines()[-1]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[3] == "4 (1)"  # counted (left out)
+    assert cells[4] == f"{np.mean(values):.2f} ± {np.std(values):.2f}"
+    # learned: above midway between random (25.8) and the target (739.51 - 48.54)
+    assert cells[5] == "2 of 4" and cells[6] == f"{iqm:.2f} [{low:.2f}, {high:.2f}]"

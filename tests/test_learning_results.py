@@ -84,6 +84,14 @@ def test_stop_reason_is_kept_and_shown(results, tmp_path):
     # a reason given at a stop is dropped once a resumption completes the run
     assert _summarize(results, tmp_path, 6, "machine time")["stop_reason"] == "machine time"
     assert _summarize(results, tmp_path, 8, planned=8)["stop_reason"] is None
+    # a stop for a failure is kept as such (the fixed-budget protocol counts the run at its stop)
+    run = _write_run(tmp_path, _metrics(9))
+    results.cli("summarize", run, "--tag", "t", "--stopped", "reward exploited", "--failure")
+    results.cli("summarize", run, "--tag", "t")
+    kept = json.loads((tmp_path / "results" / "runs" / "learning_pend-to-pend_t.json").read_text())
+    assert kept["stopped_for_failure"] and kept["stop_reason"] == "reward exploited"
+    with pytest.raises(SystemExit, match="--failure needs --stopped"):
+        results.cli("summarize", run, "--tag", "t", "--failure")
 
 
 def test_curves_figure(results, tmp_path):

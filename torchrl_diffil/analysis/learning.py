@@ -59,11 +59,13 @@ def load_results(names: Iterable[str], results_dir: Path) -> list[tuple[str, dic
     return [(n, json.loads(find_result(n, results_dir).read_text())) for n in names]
 
 
-def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | None = None,
+def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | None = None, failure: bool = False,
                   same_as: dict | None = None, machine: dict | None = None) -> dict:
     """Writes the result JSON ``out`` (and the learning curve beside it, ``.png``) of the run in
     ``run_dir``; returns it. ``stopped``: why the run stopped before its planned epochs, kept by
-    later summaries of the same run until a resumption completes it (``""`` clears it).
+    later summaries of the same run until a resumption completes it (``""`` clears it);
+    ``failure``: that stop was for a failure, so the fixed-budget protocol counts the run with its
+    value at the stop (kept with the reason).
     ``same_as``: :func:`check_same_as`'s record, to report a view copy's run as a paper scenario's."""
     from ..data.experts import expert_info
     from ..envs.scenarios import scenario_envs
@@ -101,8 +103,14 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
         "machine": machine or {},
     }
     out = Path(out)
-    previous = json.loads(out.read_text()).get("stop_reason") if out.exists() else None
-    summary["stop_reason"] = stopped if stopped is not None else (None if summary["complete"] else previous)
+    previous = json.loads(out.read_text()) if out.exists() else {}
+    if stopped is not None:
+        summary["stop_reason"], summary["stopped_for_failure"] = stopped, bool(failure and stopped)
+    elif summary["complete"]:
+        summary["stop_reason"], summary["stopped_for_failure"] = None, False
+    else:
+        summary["stop_reason"] = previous.get("stop_reason")
+        summary["stopped_for_failure"] = previous.get("stopped_for_failure", False)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(summary, indent=2))
     if "diffil" in paper:

@@ -45,7 +45,7 @@ from .plotting import figure_factory, save_figure
 
 from .results import _scale, find_runs, run_budget, run_value, uses_per_step
 from .tables import _method_order, _scenario_order, cells_text, cost_table, equal_steps_table, markdown_table, \
-    runs_table, summarize
+    protocol_table, runs_table, summarize
 
 __all__ = ["plot_scenario_curves", "write_report", "seed_band", "CURVE_SIZE"]
 
@@ -162,6 +162,11 @@ def write_report(paths, out_dir: str | Path, *, last: int = 10, baselines: bool 
           "Each other method's run beside the DIFF-IL run of the same scenario and seed, at the same number "
           "of learner env steps (DIFF-IL's running last-10 mean at that point).", "",
           equal_steps_table(runs, last=last), "",
+          "## Fixed-budget protocol", "",
+          "The runs that ran their whole budget or stopped for a failure (a run stopped on success or still "
+          "running is left out), with how many learned, the IQM and whether their curves held over the budget's "
+          "last third: [docs/learning/protocol.md](../protocol.md).", "",
+          protocol_table(runs, last), "",
           "## Cells", "", cells_text(cells, markdown=True), "", "## Learning curves", ""]
     md += [f"![{scenario_title(s)}](curves/{p.name})" for s, p in curves.items()]
     md += ["", "## Runs", "", runs_table(runs, last), ""]

@@ -13,7 +13,8 @@ from .paper import PAPER_RESULTS
 from .results import OUR_METHODS, PAPER_BASELINES, _scale, earlier_renderings, run_budget, run_value, uses_per_step
 
 __all__ = ["CellSummary", "summarize", "markdown_table", "cells_text", "cost_table", "equal_steps_table",
-           "runs_table", "last10_at_steps", "run_cost", "reference_run"]
+           "runs_table", "last10_at_steps", "run_cost", "reference_run", "run_protocol", "iqm_with_ci",
+           "protocol_table", "IQM_FROM_RUNS"]
 
 
 # -------------------------------------------------------------------------------------------
@@ -217,4 +218,91 @@ def runs_table(runs: list[dict], last: int = 10) -> str:
                      f"{m['seed']} | {budget} | {m.get('epochs_done', '?')}/{m.get('epochs_planned', '?')} | "
                      f"{m.get('env_steps', 0):,} | {len(m['eval_returns'])} | "
                      f"{'—' if v is None else f'{v:.2f}'} | `{m['run_dir']}` |")
+    return "\n".join(lines)
+
+
+# -------------------------------------------------------------------------------------------
+# The fixed-budget protocol
+# -------------------------------------------------------------------------------------------
+#: runs a cell needs before it shows an IQM with its bootstrap interval (fewer: mean ± std only)
+IQM_FROM_RUNS = 3
+
+
+def run_protocol(metrics: dict, last: int = 10) -> dict:
+    """A run's numbers under the fixed-budget protocol (docs/learning/protocol.md):
+    ``counts``: it ran its whole budget, or stopped early for a failure (``stopped_for_failure``,
+    counted with its value at the stop); a run stopped for any other reason (a success stop, the
+    machine's time) or still running does not count. ``value``: the paper's measure (its last
+    ``last`` evaluation episodes); ``last_third_mean`` / ``_best`` / ``_worst``: over the
+    10-episode deterministic evaluations of the budget's last third (epochs past two thirds of
+    those planned), ``None`` without one; ``holds``: that mean within one paper σ of ``value``
+    (``None`` without both)."""
+    planned = metrics.get("epochs_planned") or 0
+    complete = (metrics.get("epochs_done") or 0) >= planned > 0
+    scale = _scale(metrics["scenario"])
+    third = [r["eval/final_mean"] * scale for r in metrics["history"]
+             if r.get("eval/final_mean") is not None and r["epoch"] > 2 * planned / 3]
+    value = run_value(metrics, last)
+    mean = float(np.mean(third)) if third else None
+    paper = PAPER_RESULTS.get(metrics["scenario"], {}).get(metrics["method"])
+    return {"counts": complete or bool(metrics.get("stopped_for_failure")), "complete": complete, "value": value,
+            "last_third_mean": mean, "last_third_best": max(third) if third else None,
+            "last_third_worst": min(third) if third else None, "last_third_evaluations": len(third),
+            "holds": None if mean is None or value is None or paper is None else abs(mean - value) <= paper[1]}
+
+
+def iqm_with_ci(values, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """The interquartile mean of ``values`` (one score per run) and its 95 % bootstrap interval
+    over runs, as rliable computes them (Agarwal et al., 2021; one task, so the stratified
+    bootstrap resamples runs): ``(iqm, low, high)``."""
+    from rliable import library as rly
+    from rliable import metrics as rm
+
+    scores = {"runs": np.asarray(values, dtype=float).reshape(-1, 1)}
+    point, interval = rly.get_interval_estimates(scores, lambda x: np.array([rm.aggregate_iqm(x)]), reps=reps,
+                                                 random_state=np.random.RandomState(seed))
+    return float(point["runs"][0]), float(interval["runs"][0, 0]), float(interval["runs"][1, 0])
+
+
+def _learned_bar(metrics: dict) -> float | None:
+    """Midway between the target's random policy and the target (the paper's number less one σ)."""
+    paper = PAPER_RESULTS.get(metrics["scenario"], {}).get(metrics["method"])
+    random = (metrics.get("references") or {}).get("target random policy")
+    if paper is None or random is None:
+        return None
+    return (random * _scale(metrics["scenario"]) + paper[0] - paper[1]) / 2
+
+
+def protocol_table(runs: list[dict], last: int = 10) -> str:
+    """Per scenario, method and budget, the runs that count under the fixed-budget protocol
+    (:func:`run_protocol`): their mean ± std, how many learned (ended above midway between
+    random and the target), the IQM with its 95 % interval from :data:`IQM_FROM_RUNS` runs on,
+    the last third's mean and how many runs held their level; and the runs left out."""
+    groups: dict[tuple, list] = {}
+    for m in runs:
+        groups.setdefault((m["scenario"], m["method"], run_budget(m)), []).append(m)
+    scenarios, methods = _scenario_order({k[0] for k in groups}), _method_order({k[1] for k in groups})
+    lines = [f"| scenario | method | budget | runs (left out) | last-{last} mean ± std | learned | IQM [95 % CI] "
+             "| last third: mean (worst) | curve held | paper |",
+             "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for key in sorted(groups, key=lambda k: (scenarios.index(k[0]), methods.index(k[1]), k[2])):
+        rows = [(m, run_protocol(m, last)) for m in groups[key]]
+        counted = [(m, p) for m, p in rows if p["counts"] and p["value"] is not None]
+        left_out = len(rows) - len(counted)
+        values = [p["value"] for _, p in counted]
+        bars = [_learned_bar(m) for m, _ in counted]
+        learned = "—" if not counted or None in bars else \
+            f"{sum(v > b for v, b in zip(values, bars))} of {len(counted)}"
+        iqm = "—"
+        if len(values) >= IQM_FROM_RUNS:
+            q, lo, hi = iqm_with_ci(values)
+            iqm = f"{q:.2f} [{lo:.2f}, {hi:.2f}]"
+        thirds = [p["last_third_mean"] for _, p in counted if p["last_third_mean"] is not None]
+        worst = [p["last_third_worst"] for _, p in counted if p["last_third_worst"] is not None]
+        held = [p["holds"] for _, p in counted if p["holds"] is not None]
+        paper = PAPER_RESULTS.get(key[0], {}).get(key[1])
+        lines.append(f"| {scenario_title(key[0])} | {method_label(key[1])} | {key[2]} | {len(counted)} ({left_out}) "
+                     f"| {_fmt(np.mean(values), np.std(values)) if values else '—'} | {learned} | {iqm} "
+                     f"| {f'{np.mean(thirds):.2f} ({min(worst):.2f})' if thirds else '—'} "
+                     f"| {f'{sum(held)} of {len(held)}' if held else '—'} | {_fmt(*paper) if paper else '—'} |")
     return "\n".join(lines)
