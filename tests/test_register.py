@@ -67,6 +67,32 @@ def test_registered_dm_control_env_renders_its_declared_size_with_its_camera():
     assert make_env("pend_far", episode="random", from_pixels=False).rollout(500).shape[0] == 200
 
 
+def test_a_registered_locomotion_copy_takes_the_paper_velocity_reward_by_name():
+    """``dm_control: {..., reward: forward_speed}``: the copy's reward is the paper cheetah's
+    (the torso's forward velocity, Appendix B.2), not the task's own; the same states, a
+    different view."""
+    entry = {"id": "cheetah_side", "dm_control": {"domain": "cheetah", "task": "run", "reward": "forward_speed"},
+             "state_dim": 17, "action_dim": 6, "image_size": 64, "expert_episode_length": 200,
+             "random_episode_length": 200, "family": "mujoco", "camera": {"name": "side"}}
+    register_envs([entry, {**entry, "id": "cheetah_task_reward", "dm_control": {"domain": "cheetah", "task": "run"}}])
+    env_ids = ("cheetah_side", "cheetah", "cheetah_task_reward")
+    envs = {e: make_env(e, seed=0, from_pixels=False) for e in env_ids}
+    torch.manual_seed(0)
+    actions = torch.rand(20, 6) * 2 - 1
+    rewards = {}
+    for e, env in envs.items():
+        td = env.reset()
+        out = []
+        for a in actions:
+            td["action"] = a
+            td = env.step(td)
+            out.append(float(td["next", "reward"]))
+            td = td["next"]
+        rewards[e] = out
+    assert rewards["cheetah_side"] == pytest.approx(rewards["cheetah"])
+    assert rewards["cheetah_task_reward"] != pytest.approx(rewards["cheetah"])
+
+
 def test_registered_gymnasium_env_renders_through_make_env():
     spec = EnvSpec("IP-alt", 4, 1, 24, 1000, 50, "pendulum")
     register_env("ip_alt", spec, GymnasiumTask("InvertedPendulum-v4", Camera(lookat=(0.0, 0.0, 0.3), distance=3.0),
@@ -142,6 +168,8 @@ def test_wrong_sizes_and_unknown_tasks_name_the_problem_and_register_nothing():
     (dict(camera={"name": "nope"}), r"camera 'nope' is not a camera of the model; its cameras: \['fixed', 'lookat'\]"),
     (dict(visual_radii={"rod": 0.05}), "visual_radii names geom 'rod', which its model does not have"),
     (dict(visual_radii={"pole": -1}), r"visual_radii.pole = -1: must be a positive number"),
+    (dict(dm_control={"domain": "pendulum", "task": "swingup", "reward": "speed"}),
+     "dm_control.reward = 'speed': valid: forward_speed, horizontal_velocity"),
 ])
 def test_bad_yaml_entry_names_the_entry_and_the_key(changes, message):
     entry = _entry(**changes)

@@ -91,6 +91,21 @@ def _flatten(obs: dict) -> np.ndarray:
     return np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1) for v in obs.values()])
 
 
+def forward_speed(physics) -> float:
+    """Cheetah / hopper: the torso's forward velocity (``physics.speed()``)."""
+    return physics.speed()
+
+
+def horizontal_velocity(physics) -> float:
+    """Walker: the torso's horizontal velocity (``physics.horizontal_velocity()``)."""
+    return physics.horizontal_velocity()
+
+
+#: rewards a dm_control task can take by name instead of its own (paper Appendix B.2: the
+#: locomotion tasks use the forward velocity only); by name, so an env's description is stable
+PHYSICS_REWARDS = {"forward_speed": forward_speed, "horizontal_velocity": horizontal_velocity}
+
+
 class DMCBackend(Backend):
     """A dm_control suite task stepped directly (no time limit: TorchRL's StepCounter truncates).
 
@@ -245,7 +260,8 @@ class DMControlTask:
             one raises ``ValueError`` listing the valid choices.
         camera: the render camera; ``None``: :func:`default_camera` of the model.
         visual_radii: geom name -> radius used for rendering only.
-        reward: optional ``f(physics) -> float`` replacing the task reward.
+        reward: optional, replacing the task reward: a name of :data:`PHYSICS_REWARDS`
+            (``"forward_speed"``, ``"horizontal_velocity"``) or an ``f(physics) -> float``.
 
     Two equal descriptions build equal back-ends (so registering the same one twice is a no-op).
 
@@ -275,7 +291,10 @@ class DMControlTask:
             tasks = [t for d, t in suite.ALL_TASKS if d == self.domain]
             raise ValueError(f"unknown dm_control task '{self.domain}/{self.task}'; the tasks of domain "
                              f"{self.domain!r} are: {', '.join(tasks)}")
-        backend = DMCBackend(self.domain, self.task, Camera(), reward=self.reward,
+        if isinstance(self.reward, str) and self.reward not in PHYSICS_REWARDS:
+            raise ValueError(f"unknown reward {self.reward!r}; valid: {', '.join(PHYSICS_REWARDS)}")
+        reward = PHYSICS_REWARDS[self.reward] if isinstance(self.reward, str) else self.reward
+        backend = DMCBackend(self.domain, self.task, Camera(), reward=reward,
                              visual_radii=dict(self.visual_radii or {}))
         backend.camera = _camera_of(self.camera, backend.model)
         return backend

@@ -21,20 +21,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from .backends import Camera, DMCBackend, GymBackend, ReacherBackend
+from .backends import Camera, DMCBackend, GymBackend, ReacherBackend, forward_speed, horizontal_velocity
 from .specs import check_env_id
 
 __all__ = ["make_backend", "RENDER_REVISIONS", "render_revision", "changed_renderings"]
-
-
-def _forward_speed(physics):
-    """Cheetah / hopper: forward velocity of the torso (``physics.speed()``)."""
-    return physics.speed()
-
-
-def _walker_speed(physics):
-    """Walker: horizontal velocity of the torso."""
-    return physics.horizontal_velocity()
 
 
 def _side(x, z, span, elevation=-8.0):
@@ -66,11 +56,11 @@ _BUILDERS = {
                              visual_radii={"pole_1": 0.08}),
     "acrobot": lambda: DMCBackend("acrobot", "swingup", _side(0.0, 2.0, 4.6, 0.0),
                                   visual_radii={"upper_arm": 0.09, "lower_arm": 0.09}),
-    "cheetah": lambda: DMCBackend("cheetah", "run", _side(4.0, 0.6, 10.0), reward=_forward_speed,
+    "cheetah": lambda: DMCBackend("cheetah", "run", _side(4.0, 0.6, 10.0), reward=forward_speed,
                                   visual_radii=_thick_body(0.1)),
-    "walker": lambda: DMCBackend("walker", "run", _side(5.0, 0.9, 12.0), reward=_walker_speed,
+    "walker": lambda: DMCBackend("walker", "run", _side(5.0, 0.9, 12.0), reward=horizontal_velocity,
                                  visual_radii=_thick_body(0.1)),
-    "hopper": lambda: DMCBackend("hopper", "hop", _side(2.5, 0.7, 6.5), reward=_forward_speed,
+    "hopper": lambda: DMCBackend("hopper", "hop", _side(2.5, 0.7, 6.5), reward=forward_speed,
                                  visual_radii=_thick_body(0.08)),
 }
 

@@ -28,7 +28,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from .backends import DEFAULT_CAMERA_REVISION, Backend, Camera, DMControlTask, GymnasiumTask
+from .backends import DEFAULT_CAMERA_REVISION, PHYSICS_REWARDS, Backend, Camera, DMControlTask, GymnasiumTask
 from .paper import _BUILDERS
 from .specs import ENV_SPECS, FAMILIES, PAPER_ENV_IDS, EnvSpec, check_env_id
 
@@ -274,11 +274,15 @@ def backend_from_description(description: Mapping) -> DMControlTask | GymnasiumT
             raise EnvRegistrationError(f"visual_radii = {radii!r}: must be a mapping geom name -> radius (m)")
         radii = {str(k): _number(f"visual_radii.{k}", r, positive=True) for k, r in radii.items()}
     if kinds[0] == "dm_control":
-        d = _mapping("dm_control", description["dm_control"], ("domain", "task"), ("domain", "task"))
+        d = _mapping("dm_control", description["dm_control"], ("domain", "task", "reward"), ("domain", "task"))
         for k in ("domain", "task"):
             if not isinstance(d[k], str):
                 raise EnvRegistrationError(f"dm_control.{k} = {d[k]!r}: must be a string")
-        return DMControlTask(d["domain"], d["task"], camera=camera, visual_radii=radii)
+        reward = d.get("reward")
+        if reward is not None and reward not in PHYSICS_REWARDS:
+            raise EnvRegistrationError(f"dm_control.reward = {reward!r}: valid: {', '.join(PHYSICS_REWARDS)} "
+                                       "(or leave it out for the task's own reward)")
+        return DMControlTask(d["domain"], d["task"], camera=camera, visual_radii=radii, reward=reward)
     g = _mapping("gymnasium", description["gymnasium"], ("id", "kwargs"), ("id",))
     if not isinstance(g["id"], str):
         raise EnvRegistrationError(f"gymnasium.id = {g['id']!r}: must be a string (e.g. 'InvertedPendulum-v4')")
