@@ -14,6 +14,7 @@ draw tables and figures from such JSONs.
     python recipes/results.py study --upto 20 pend-to-cs_trackcam_s1 pend-to-cs_freeze15_s1
     python recipes/results.py curves --scenario pend-to-cs pend-to-cs_d3il_view_stable pend-to-cs_trackcam_s1
     python recipes/results.py report cs-to-pend_trackcam pend-to-cs_tpil     # Table 1's view, docs/learning/report
+    python recipes/results.py status          # where DIFF-IL stands on each paper scenario, from runs/
     # every generated table of README.md and docs/ again, each from the command its comment names
     python recipes/results.py tables
 
@@ -80,6 +81,13 @@ def table(a) -> str:
     from torchrl_diffil.analysis.learning import runs_table
 
     return runs_table(_results(a))
+
+
+def status(a) -> str:
+    """Where DIFF-IL stands on each paper scenario, from every result in runs/."""
+    from torchrl_diffil.analysis.learning import all_results, status_table
+
+    return status_table(all_results(a.results))
 
 
 def study(a) -> str:
@@ -162,6 +170,8 @@ def parser() -> argparse.ArgumentParser:
         s.add_argument("--scenario", required=True)
         s.add_argument("names", nargs="+")
         s.set_defaults(func=func)
+    sub.add_parser("status", help="where DIFF-IL stands on each paper scenario (every result in runs/)").set_defaults(
+        func=status)
     sub.add_parser("tables", help="every generated table of README.md and docs/ again").set_defaults(func=tables)
     return p
 

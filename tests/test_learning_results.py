@@ -261,3 +261,29 @@ def test_model_step_cost_times_each_methods_own_schedule(tmp_path, monkeypatch):
     monkeypatch.setattr("sys.argv", ["model_step_cost.py", "--steps", "0"])
     with pytest.raises(SystemExit):
         mod.main()
+
+
+def test_the_status_counts_whole_budget_runs_on_todays_defaults_only():
+    """Per paper scenario: a whole-budget run on today's defaults counts (met or missed against
+    paper - 1 sigma); a success stop, or a run with another setting, shows apart."""
+    from torchrl_diffil.analysis.learning import status_table
+
+    def result(values, planned, **config):
+        m = _metrics(len(values), planned)
+        m["scenario"], m["eval_returns"] = "pend-to-cs", values
+        m["config"] = {"scenario": {"id": "pend-to-cs", "source": "pend", "target": "cs"}, "budget": {"name": "paper"},
+                       **config}
+        # today's cs rendering (a run that does not say which it saw ran on revision 1)
+        return {**{k: v for k, v in m.items() if k != "history"}, "per_epoch": m["history"],
+                "render_revisions": {"pend": 1, "cs": 2}}
+
+    whole = result([700.0] * 12, 12)  # 700 >= 739.51 - 48.54
+    stopped = result([900.0] * 12, 150)  # read at a stop
+    other = result([950.0] * 12, 12, diffil={"critic_rows": "random"})
+    row = next(line for line in status_table([("a", whole), ("b", stopped), ("c", other)]).splitlines()
+               if line.startswith("| Pend-to-CS |"))
+    assert row == "| Pend-to-CS | 690.97 | 1 | 700.00 | met (1 of 3 seeds) | 950.00 (2) |"
+    low = result([600.0] * 12, 12)
+    row = next(line for line in status_table([("a", low)]).splitlines() if line.startswith("| Pend-to-CS |"))
+    assert "| 1 | 600.00 | missed (1 of 3 seeds) | — |" in row
+    assert "| CS-to-Pend | 757.50 | 0 | — | no run counts yet | — |" in status_table([("a", low)])

@@ -13,8 +13,9 @@ import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-__all__ = ["PER_EPOCH_KEYS", "RESULT_KINDS", "result_name", "find_result", "load_results", "summarize_run",
-           "check_same_as", "runs_table", "study_table", "study_figure", "curves_figure", "regenerate"]
+__all__ = ["PER_EPOCH_KEYS", "RESULT_KINDS", "result_name", "find_result", "load_results", "all_results",
+           "summarize_run", "check_same_as", "runs_table", "study_table", "status_table", "study_figure",
+           "curves_figure", "regenerate"]
 
 #: what a result JSON keeps of each epoch (the run's metrics.json keeps everything)
 PER_EPOCH_KEYS = (
@@ -57,6 +58,12 @@ def find_result(name: str, results_dir: Path) -> Path:
 
 def load_results(names: Iterable[str], results_dir: Path) -> list[tuple[str, dict]]:
     return [(n, json.loads(find_result(n, results_dir).read_text())) for n in names]
+
+
+def all_results(results_dir: Path, kind: str = "runs") -> list[tuple[str, dict]]:
+    """Every result JSON of ``results_dir/kind``, by name."""
+    paths = sorted((Path(results_dir) / kind).glob("learning_*.json"))
+    return [(p.stem[len("learning_"):], json.loads(p.read_text())) for p in paths]
 
 
 def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | None = None, failure: bool = False,
@@ -240,6 +247,41 @@ def study_table(results: list[tuple[str, dict]], upto: int | None = None) -> str
                      f"| {fmt(sum(zeros) / len(zeros) if zeros else None)} "
                      f"| {fmt(sum(corr) / len(corr) if corr else None)} | {failures} of {len(rows)} "
                      f"| {fmt(exploited, '{}')} |")
+    return "\n".join(lines) + "\n"
+
+
+def status_table(results: list[tuple[str, dict]], method: str = "diffil") -> str:
+    """Where ``method`` stands on each of the paper's scenarios, from ``results``: the target
+    (the paper's number less one σ), the runs on today's defaults and renderings that count
+    under the fixed-budget protocol (:func:`~torchrl_diffil.analysis.tables.run_protocol`) with
+    their mean and whether it meets the target, and the best reading of the runs that do not
+    count (stopped on success, cut short, or on an earlier rendering or another setting)."""
+    from ..envs import SCENARIOS
+    from .common import scenario_title
+    from .paper import PAPER_RESULTS
+    from .results import _as_metrics, run_budget, run_value
+    from .tables import run_protocol
+
+    lines = ["| scenario | target (paper − 1σ) | runs that count | their mean | target | "
+             "other runs: best last-10 mean (runs) |", "| --- | ---: | ---: | ---: | --- | ---: |"]
+    for scenario in SCENARIOS:
+        paper = PAPER_RESULTS.get(scenario, {}).get(method)
+        target = paper[0] - paper[1] if paper else None
+        runs = [_as_metrics(r) for _, r in results if r["scenario"] == scenario and r.get("method", "diffil") == method]
+        today = [m for m in runs if ";" not in run_budget(m)]  # today's defaults and renderings
+        counted = [run_protocol(m)["value"] for m in today if run_protocol(m)["counts"]]
+        counted = [v for v in counted if v is not None]
+        others = [v for v in (run_value(m) for m in runs) if v is not None]
+        others = others if not counted else [run_value(m) for m in runs if m not in today or
+                                             not run_protocol(m)["counts"]]
+        others = [v for v in others if v is not None]
+        mean = sum(counted) / len(counted) if counted else None
+        verdict = "no run counts yet" if mean is None else \
+            ("met" if target is not None and mean >= target else "missed") + (f" ({len(counted)} of 3 seeds)"
+                                                                               if len(counted) < 3 else "")
+        lines.append(f"| {scenario_title(scenario)} | {'—' if target is None else f'{target:.2f}'} | {len(counted)} "
+                     f"| {'—' if mean is None else f'{mean:.2f}'} | {verdict} "
+                     f"| {f'{max(others):.2f} ({len(others)})' if others else '—'} |")
     return "\n".join(lines) + "\n"
 
 
