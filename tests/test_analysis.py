@@ -88,8 +88,10 @@ def test_tsne_without_scikit_learn_names_the_extra(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_sklearn)
     with pytest.raises(ImportError, match=r'pip install "torchrl_diffil\[analysis\]"'):
         T.tsne(torch.randn(10, 3))
-    pyproject = (ROOT / "pyproject.toml").read_text()
-    assert 'analysis = ["scikit-learn' in pyproject and '"scikit-learn>=1.5"]' in pyproject.split("test =")[1]
+    import tomllib
+
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    assert all(any(d.startswith("scikit-learn") for d in extras[e]) for e in ("analysis", "test"))
 
 
 def test_cross_domain_nn_rate_by_hand():
