@@ -88,7 +88,7 @@ def test_tsne_without_scikit_learn_names_the_extra(monkeypatch):
     monkeypatch.setattr(builtins, "__import__", no_sklearn)
     with pytest.raises(ImportError, match=r'pip install "torchrl_diffil\[analysis\]"'):
         T.tsne(torch.randn(10, 3))
-    import tomllib
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
 
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
     assert all(any(d.startswith("scikit-learn") for d in extras[e]) for e in ("analysis", "test"))
