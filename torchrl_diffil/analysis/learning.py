@@ -268,13 +268,10 @@ def status_table(results: list[tuple[str, dict]], method: str = "diffil") -> str
         paper = PAPER_RESULTS.get(scenario, {}).get(method)
         target = paper[0] - paper[1] if paper else None
         runs = [_as_metrics(r) for _, r in results if r["scenario"] == scenario and r.get("method", "diffil") == method]
-        today = [m for m in runs if ";" not in run_budget(m)]  # today's defaults and renderings
-        counted = [run_protocol(m)["value"] for m in today if run_protocol(m)["counts"]]
-        counted = [v for v in counted if v is not None]
-        others = [v for v in (run_value(m) for m in runs) if v is not None]
-        others = others if not counted else [run_value(m) for m in runs if m not in today or
-                                             not run_protocol(m)["counts"]]
-        others = [v for v in others if v is not None]
+        # a run counts when it is on today's defaults and renderings and the protocol counts it
+        counts = [";" not in run_budget(m) and run_protocol(m)["counts"] for m in runs]
+        counted = [v for m, c in zip(runs, counts) if c and (v := run_value(m)) is not None]
+        others = [v for m, c in zip(runs, counts) if not c and (v := run_value(m)) is not None]
         mean = sum(counted) / len(counted) if counted else None
         verdict = "no run counts yet" if mean is None else \
             ("met" if target is not None and mean >= target else "missed") + (f" ({len(counted)} of 3 seeds)"
