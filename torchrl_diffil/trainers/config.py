@@ -143,8 +143,9 @@ class DIFFILRunConfig:
     progress: bool = True
     channels_last: bool = True  # CNN memory format: same numbers, faster on CPU
     # bf16 autocast for the CNNs: true | false | auto (true where the device has native bf16
-    # kernels: resolve_bf16, at start-up; the run's config.yaml records the choice)
-    bf16: Any = False
+    # kernels: resolve_bf16, at start-up; the run's config.yaml records the choice). auto: the
+    # fp32 screen behaved as the bf16 runs (docs/stability.md), and it halves the 64 px epoch
+    bf16: Any = "auto"
     threads_model: int = 2
     threads_rl: int = 1
     on_nan: str = "stop"  # stop | skip: a non-finite loss stops the run, or its update is skipped
