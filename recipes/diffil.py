@@ -56,8 +56,10 @@ def build(cfg: DIFFILRunConfig, logger=None):
                           sac=sac, env=env, eval_env=eval_env, health_rows=health_rows, device=device, logger=logger)
     if cfg.resume and run.checkpoint_path.exists():
         run.load_checkpoint()
-    elif len(buffers["target_learner"]) == 0:
-        il.fill_target_learner(cfg, replay.target_learner)
+    else:
+        learner.prepare(il.static_dataset_loader(cfg))  # e.g. D3IL's pre-training (cached, shared by seeds)
+        if len(buffers["target_learner"]) == 0:
+            il.fill_target_learner(cfg, replay.target_learner)
     return run
 
 
@@ -78,7 +80,7 @@ def train(run) -> dict:
         timer = il.PhaseTimer()
         with timer("model"):  # the method's model steps (DIFF-IL: critics every step, encoder side every n-th)
             torch.set_num_threads(cfg.threads_model)
-            row = il.model_phase(run.learner, run.replay.model, s.model_train_num, s.model_batch_size,
+            row = il.model_phase(run.learner, run.replay.model, run.learner.model_steps(s.model_train_num), s.model_batch_size,
                                  run.device, check)
         with timer("relabel"):  # every B^TL row's learned reward from the current models
             rewards = il.relabel(run.learner, run.buffers, run.replay.recalibration, s.model_batch_size,

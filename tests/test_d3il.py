@@ -201,7 +201,11 @@ def _frame_buffer(lengths=(5, 7, 6), capacity=14, size=SIZE):
     return buf
 
 
-def test_bulk_relabel_equals_the_reward_transform(loss):
+@pytest.mark.parametrize("networks", ["original", "shared"])
+def test_bulk_relabel_equals_the_reward_transform(networks):
+    """Per-frame features stored once (shared CNNs) or each sequence encoded (the original
+    stacked encoder): the same rewards as the transform on every gathered row."""
+    loss = D3ILLoss(make_d3il_models(SIZE, networks=networks))
     transform = d3il_reward_transform(loss)
     assert transform.encoder is loss.models.behaviour_encoder_target  # shared, not copied
     buf = _frame_buffer()
@@ -253,11 +257,12 @@ def test_reward_form_sets_the_saturation_range():
 
 
 def test_one_epoch_of_the_trainer(tmp_path, data_dir):
-    """The real trainer, one tiny epoch: the feature model trains for 3 of the 5 model steps,
-    the reward discriminator for all; every logged loss is finite."""
+    """The real trainer, one tiny epoch of the joint schedule: the feature model trains for 3 of
+    the 5 model steps, the reward discriminator for all; every logged loss is finite."""
     from _recipe import build, train
 
-    cfg = tiny_config(tmp_path / "run", data_dir, "d3il", d3il=D3ILConfig(feature_steps=3, feature_batch_size=4))
+    cfg = tiny_config(tmp_path / "run", data_dir, "d3il", d3il=D3ILConfig(schedule="joint", feature_steps=3,
+                                                                         feature_batch_size=4))
     trainer = build(cfg)
     summary = train(trainer)
     row = trainer.history[0]
@@ -270,3 +275,106 @@ def test_one_epoch_of_the_trainer(tmp_path, data_dir):
     assert math.isfinite(row["reward/mean"]) and row["reward/std"] > 0
     assert trainer.learner.feature_steps_done == 3
     assert summary["epochs_done"] == 1
+
+
+# ------------------------------------------------------------------ the original networks
+def test_original_networks_have_the_codes_shapes_and_pixel_scale():
+    from torchrl_diffil.modules.d3il import PooledDomainEncoder, StackedBehaviourEncoder, StackedImageCritic, TiledGenerator
+
+    px = torch.randint(0, 256, (2, 4, 3, 32, 32), dtype=torch.uint8)
+    enc = StackedBehaviourEncoder(32)
+    z_b = enc(px)
+    assert z_b.shape == (2, 4096) and (z_b >= 0).all()  # the 8x8x64 map after a ReLU, no dense layer
+    z_d = PooledDomainEncoder(32)(px[:, -1])
+    assert z_d.shape == (2, 8)
+    images = TiledGenerator(32)(z_d, z_b)
+    assert images.shape == (2, 4, 3, 32, 32)
+    assert StackedImageCritic(32)(images).shape == (2, 1)
+    scaled = enc.preprocess(px)
+    assert 0 < scaled.min() and scaled.max() < 1  # the code's (x + 0.5) / 256
+    with pytest.raises(ValueError, match="multiple of 4"):
+        StackedBehaviourEncoder(30)
+    with pytest.raises(ValueError, match="sequences"):
+        enc(px[:, :3])
+
+
+def test_the_domain_feature_reaches_every_generator_layer():
+    from torchrl_diffil.modules.d3il import TiledGenerator
+
+    gen = TiledGenerator(16)
+    z_d = torch.randn(2, 8, requires_grad=True)
+    grads = []
+    def keep(module, inputs):
+        inputs[0].retain_grad()
+        grads.append(inputs[0])
+    for layer in gen.layers:  # the gradient into each layer's domain channels (the first 8 inputs)
+        layer.register_forward_pre_hook(keep)
+    gen(z_d, torch.rand(2, 1024)).sum().backward()
+    assert len(grads) == 7
+    assert all(g.grad is not None and g.grad[:, :8].abs().sum() > 0 for g in grads)
+
+
+def test_shared_networks_remain_selectable(loss):
+    shared = D3ILLoss(make_d3il_models(SIZE, networks="shared"))
+    out = shared(_batch())
+    assert all(torch.isfinite(out[k]) for k in (*D3ILLoss.FEATURE_LOSS_KEYS, *D3ILLoss.REWARD_LOSS_KEYS))
+    assert shared.models.behaviour_dim == 4 * 32 and loss.models.behaviour_dim == 64 * (SIZE // 4) ** 2
+
+
+# --------------------------------------------------------------- the pre-training schedule
+def _pretrain_cfg(tmp_path, data_dir, name, seed=0, **d3il):
+    d3il = {"feature_steps": 3, "feature_batch_size": 2, "pretrain_check_every": 2, "reward_steps_per_epoch": 2,
+            **d3il}
+    return tiny_config(tmp_path / name, data_dir, "d3il", seed=seed, d3il=D3ILConfig(**d3il))
+
+
+def _feature_state(learner):
+    return {k: v.clone() for k, v in learner.feature_model_state().items()}
+
+
+def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings_differ(tmp_path, data_dir, capsys):
+    import json
+
+    from _recipe import build, train
+
+    first = build(_pretrain_cfg(tmp_path, data_dir, "s0"))
+    out = capsys.readouterr().out
+    assert "pre-training step 2/3" in out and "pre-training step 3/3" in out
+    [cache] = list((data_dir / "d3il_pretrained").glob("pend-to-cs_*"))
+    manifest = json.loads((cache / "manifest.json").read_text())
+    assert manifest["settings"]["feature_steps"] == 3 and not (cache / "partial.pt").exists()
+    checks = json.loads((cache / "pretrain.json").read_text())["checks"]
+    assert [c["step"] for c in checks] == [2, 3]
+    assert all(0 <= c[k] <= 1 for c in checks for k in ("probe_d_target_expert", "probe_d_target_random"))
+    pretrained = _feature_state(first.learner)
+    train(first)  # phase 2: the reward discriminator (2 steps) and SAC; the feature model stays
+    after = first.learner.feature_model_state()
+    assert all(torch.equal(pretrained[k], after[k]) for k in pretrained)
+    row = first.history[0]
+    assert row["model/feature_model_step"] == 0 and row["d3il/feature_steps_done"] == 3
+    reward_opt = first.learner.optimizers()["reward"]
+    assert {int(st["step"]) for st in reward_opt.state.values()} == {2}  # reward_steps_per_epoch
+
+    second = build(_pretrain_cfg(tmp_path, data_dir, "s1", seed=1))  # another seed: the same cached model
+    assert "pre-trained feature model from" in capsys.readouterr().out
+    assert all(torch.equal(pretrained[k], v) for k, v in second.learner.feature_model_state().items())
+
+    manifest["datasets"]["target_random"] = "0" * 64  # a stored model made from other data
+    (cache / "manifest.json").write_text(json.dumps(manifest))
+    build(_pretrain_cfg(tmp_path, data_dir, "s2", seed=2))
+    assert "not reusable (manifest differs on datasets)" in capsys.readouterr().out
+
+    other = build(_pretrain_cfg(tmp_path, data_dir, "lr", feature_lr=1e-4))  # another setting: another model
+    assert "pre-training step 3/3" in capsys.readouterr().out
+    assert len(list((data_dir / "d3il_pretrained").glob("pend-to-cs_*"))) == 2
+    assert not all(torch.equal(pretrained[k], v) for k, v in other.learner.feature_model_state().items())
+
+
+def test_old_d3il_configs_read_as_the_joint_schedule_on_shared_networks():
+    from torchrl_diffil.trainers.config import config_from_dict, variant_options
+
+    old = {"method": "d3il", "d3il": {"feature_steps": 50000, "feature_lr": None}}
+    assert variant_options(old) == {"d3il.schedule": "joint", "d3il.networks": "shared", "d3il.feature_lr": None}
+    cfg = config_from_dict(old)
+    assert (cfg.d3il.schedule, cfg.d3il.networks) == ("joint", "shared")
+    assert variant_options({"method": "diffil", "d3il": {"feature_steps": 50000}}) == {}  # not a D3IL run

@@ -4,7 +4,8 @@ from .buffer import (  # noqa: F401
     transitions_from_rollout,
 )
 from .datasets import (  # noqa: F401
-    DatasetError, collect_transitions, default_data_dir, load_dataset, load_or_build_dataset, save_dataset,
+    DatasetError, collect_transitions, dataset_checksum, default_data_dir, load_dataset, load_or_build_dataset, locked,
+    save_dataset,
 )
 from .experts import EXPERTS_DIR, PendulumSwingUp, expert_info, load_expert, load_expert_actor  # noqa: F401
 from .serialization import atomic_save, safe_load, td_from_state  # noqa: F401

@@ -19,7 +19,6 @@ keeps every transition's reward frame available even at episode ends.
 """
 from __future__ import annotations
 
-from contextlib import nullcontext
 from pathlib import Path
 
 import torch
@@ -228,10 +227,11 @@ class FrameBuffer:
 def relabel_frame_buffer(buf: FrameBuffer, reward, *, device=None, autocast=None) -> torch.Tensor:
     """Learned rewards ``[N, 1]`` of every row of ``buf`` (bulk relabelling; for DIFF-IL Eq. A.6).
 
-    Every stored frame is encoded once (``o_t+1`` of a row is the next row's frame unless the
-    episode ends there) and the rewards come from
-    :meth:`~torchrl_diffil.transforms.DIFFILReward.rewards_from_features`: the same numbers as
-    ``reward`` applied to every gathered row (tested), at a fraction of the cost.
+    The stored frames (``o_t+1`` of a row is the next row's frame unless the episode ends
+    there) and each row's sequence indices go to ``reward.relabel``
+    (:meth:`~torchrl_diffil.transforms.SequenceReward.relabel`: a per-frame encoder encodes every
+    frame once, :class:`~torchrl_diffil.transforms.StackedSequenceReward` each sequence): the same
+    numbers as ``reward`` applied to every gathered row (tested), at a fraction of the cost.
 
     Args:
         buf: the frame buffer (e.g. ``B^TL``).
@@ -242,11 +242,9 @@ def relabel_frame_buffer(buf: FrameBuffer, reward, *, device=None, autocast=None
     """
     seq_idx, extra_rows = buf.next_sequence_index()
     data = buf.data
-    frames = torch.cat([data["pixels"], data["next_pixels"][extra_rows]])
-    with autocast if autocast is not None else nullcontext():
-        feats = reward.encode_frames(frames.to(device)).float()
-    return reward.rewards_from_features(feats, seq_idx.to(feats.device),
-                                        current_index=torch.arange(len(buf), device=feats.device))
+    frames = torch.cat([data["pixels"], data["next_pixels"][extra_rows]]).to(device)
+    return reward.relabel(frames, seq_idx, current_index=torch.arange(len(buf), device=frames.device),
+                          autocast=autocast)
 
 
 def _zeros_like_rows(rows: TensorDictBase, n: int) -> TensorDict:

@@ -38,7 +38,7 @@ from ..envs import ENV_SPECS, check_env_id, make_env, registered_description, re
 from ..transforms.shifts import canonical_shifts
 from .buffer import TRANSITION_KEYS, FrameBuffer, transitions_from_rollout
 
-__all__ = ["default_data_dir", "collect_transitions", "save_dataset", "load_dataset", "load_or_build_dataset",
+__all__ = ["default_data_dir", "dataset_checksum", "locked", "collect_transitions", "save_dataset", "load_dataset", "load_or_build_dataset",
            "DatasetError", "FORMAT_VERSION"]
 
 log = logging.getLogger(__name__)
@@ -92,7 +92,9 @@ def collect_transitions(env_id: str, policy, size: int, *, episode: str = "exper
     return data
 
 
-def _checksum(data: TensorDict) -> str:
+def dataset_checksum(data: TensorDict) -> str:
+    """SHA-256 of a dataset's transition entries (its manifest's ``checksum``): what identifies
+    the data a derived artefact (e.g. a pre-trained D3IL feature model) was made from."""
     h = hashlib.sha256()
     for key in TRANSITION_KEYS:
         t = data[key].contiguous()
@@ -111,7 +113,7 @@ def save_dataset(data: TensorDict, path: str | Path, manifest: dict) -> Path:
     if tmp.exists():
         shutil.rmtree(tmp)
     data.select(*TRANSITION_KEYS).memmap(tmp / "data")
-    manifest = {**manifest, "format": FORMAT_VERSION, "size": int(data.shape[0]), "checksum": _checksum(data)}
+    manifest = {**manifest, "format": FORMAT_VERSION, "size": int(data.shape[0]), "checksum": dataset_checksum(data)}
     (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
     os.replace(tmp, path)
     return path
@@ -137,7 +139,7 @@ def load_dataset(path: str | Path, expect: dict | None = None, verify: bool = Tr
         raise DatasetError(f"{path}: cannot read the stored tensors ({err})") from err
     if data.shape[0] != manifest["size"]:
         raise DatasetError(f"{path}: {data.shape[0]} rows stored, manifest says {manifest['size']}")
-    if verify and _checksum(data) != manifest["checksum"]:
+    if verify and dataset_checksum(data) != manifest["checksum"]:
         raise DatasetError(f"{path}: checksum mismatch (the stored data were modified or are corrupt)")
     return data
 
@@ -188,12 +190,13 @@ def load_or_build_dataset(env_id: str, policy_name: str, *, size: int = 50_000, 
     path = root / name
     root.mkdir(parents=True, exist_ok=True)
     # Jobs of a sweep share datasets: one builds, the others wait and then reuse it.
-    with _locked(root / f".{path.name}.lock"):
+    with locked(root / f".{path.name}.lock"):
         return _load_or_build(path, env_id, policy_name, size, seed, image_size, expect, progress, shifts)
 
 
 @contextlib.contextmanager
-def _locked(lock_path: Path):
+def locked(lock_path: Path):
+    """An exclusive ``flock`` on ``lock_path`` for the block: jobs sharing a cache build an entry once."""
     import fcntl
 
     with open(lock_path, "w") as fh:

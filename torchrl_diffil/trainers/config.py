@@ -170,7 +170,9 @@ class DIFFILRunConfig:
 #: another value of one is a variant, which reports keep apart from the defaults' runs (machine
 #: settings such as threads, bf16, device or the logger are not among them, nor the diagnostics)
 METHOD_OPTIONS = tuple([f"sac.{f.name}" for f in fields(SACConfig)]
-                       + [f"diffil.{f.name}" for f in fields(DIFFILConfig) if f.name != "health_grad_every"])
+                       + [f"diffil.{f.name}" for f in fields(DIFFILConfig) if f.name != "health_grad_every"]
+                       + [f"d3il.{k}" for k in ("schedule", "networks", "feature_steps", "feature_lr",
+                                                "reward_steps_per_epoch")])
 
 #: keys that were top-level before the method sections, and where they live now (a run's stored
 #: config from before is read through :func:`migrate_config`)
@@ -179,25 +181,37 @@ MOVED_KEYS = {"rl_batch_size": "sac.batch_size", "sac_lr": "sac.lr", "sac_alpha_
               **{f.name: f"diffil.{f.name}" for f in fields(DIFFILConfig)}}
 
 
+#: keys added with a new default to a section older runs stored whole, and the value those runs
+#: ran as (a stored ``d3il`` section without ``schedule`` trained jointly on the shared CNNs)
+ADDED_KEYS = {"d3il": ("schedule", {"schedule": "joint", "networks": "shared"})}
+
+
 def migrate_config(d: dict) -> dict:
     """A stored run config (``config.yaml`` or ``metrics.json["config"]``) in today's shape: the
-    keys of :data:`MOVED_KEYS` moved into their sections (a value already in the section wins)."""
+    keys of :data:`MOVED_KEYS` moved into their sections (a value already in the section wins),
+    and a section from before :data:`ADDED_KEYS` given the values it ran as."""
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in d.items() if k not in MOVED_KEYS}
     for old, new in MOVED_KEYS.items():
         if old in d:
             section, key = new.split(".")
             out.setdefault(section, {}).setdefault(key, d[old])
+    for section, (marker, values) in ADDED_KEYS.items():
+        if isinstance(out.get(section), dict) and out[section] and marker not in out[section]:
+            out[section].update(values)
     return out
 
 
 def variant_options(config: dict) -> dict:
     """Of a run's stored config (``metrics.json["config"]``, either shape), the
     :data:`METHOD_OPTIONS` whose value is not today's default, ``{"section.key": value}``; an
-    option the config lacks predates it and ran as its default."""
+    option the config lacks predates it and ran as its default. A method's own section counts
+    only for that method's runs (``sac`` for all)."""
     config, default = migrate_config(config), DIFFILRunConfig()
     out = {}
     for path in METHOD_OPTIONS:
         section, key = path.split(".")
+        if section != "sac" and config.get("method", "diffil") != section:
+            continue
         if key in config.get(section, {}) and config[section][key] != getattr(getattr(default, section), key):
             out[path] = config[section][key]
     return out

@@ -22,6 +22,7 @@ Every random stream is named in :mod:`~torchrl_diffil.trainers.seeds`.
 """
 from __future__ import annotations
 
+import copy
 import json
 import math
 import sys
@@ -112,6 +113,16 @@ def load_static_datasets(cfg: DIFFILRunConfig, *, data_dir=None, progress: bool 
               progress=progress, data_dir=cfg.data_dir if data_dir is None else data_dir)
     return {name: load_or_build_dataset(getattr(s, _STATIC[name][0]), _STATIC[name][1],
                                         shifts=getattr(s, f"{_STATIC[name][0]}_shifts"), **ds) for name in names}
+
+
+def static_dataset_loader(cfg: DIFFILRunConfig):
+    """``datasets(seed, names, size=None)``: the run's static datasets as the run of ``seed``
+    would load them (an :data:`~torchrl_diffil.trainers.learners.base.StaticDatasets`)."""
+    def datasets(seed: int, names, size: int | None = None) -> dict[str, FrameBuffer]:
+        other = copy.copy(cfg)
+        other.seed = seed
+        return load_static_datasets(other, progress=cfg.progress, names=tuple(names), size=size)
+    return datasets
 
 
 # ------------------------------------------------------------------------------------------
@@ -459,7 +470,7 @@ class ImitationRun:
 
     def model_phase_gflop(self) -> float:
         """GFLOPs of one epoch's model phase (:func:`~torchrl_diffil.trainers.flops.model_step_flops`
-        over one cycle of the model-step schedule, times ``model_train_num``), counted once per
+        over one cycle of the model-step schedule, times the epoch's model steps), counted once per
         process on the first rows of each buffer; 0 for a method without model steps."""
         if self._model_phase_flops is None:
             self._model_phase_flops = 0.0
@@ -469,7 +480,7 @@ class ImitationRun:
                                                               keys=self.learner.batch_keys).to(self.device)
                                     for n in BUFFER_NAMES}, batch_size=[])
                 self._model_phase_flops = (model_step_flops(self.learner, batch, self.cfg.diffil.critic_steps_per_generator_step)
-                                           * self.cfg.scenario.model_train_num)
+                                           * self.learner.model_steps(self.cfg.scenario.model_train_num))
         return self._model_phase_flops / 1e9
 
     def log(self, row: dict) -> None:

@@ -18,6 +18,7 @@ Two paths compute the same numbers:
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
+import contextlib
 from contextlib import contextmanager
 
 import torch
@@ -31,7 +32,7 @@ from ..modules.networks import concat_sequence_features, DIFFILModels, Encoder, 
 from ..modules.reward import diffil_reward
 from ..objectives.common import RewardSource
 
-__all__ = ["SequenceReward", "DIFFILReward", "relabel_rewards_from_features"]
+__all__ = ["SequenceReward", "StackedSequenceReward", "DIFFILReward", "relabel_rewards_from_features"]
 
 _FRAME_INDEX = ("next", "current")
 
@@ -203,6 +204,15 @@ class SequenceReward(Transform):
         with _inference(*self._head_modules):
             return self.head(concat_sequence_features(frame_features[seq_index]))
 
+    def relabel(self, frames: torch.Tensor, seq_index: torch.Tensor, current_index: torch.Tensor | None = None,
+                autocast=None) -> torch.Tensor:
+        """Rewards ``[N, 1]`` of the ``N`` sequences ``frames[seq_index]`` of a stored buffer
+        (uint8 frames ``[M, 3, H, W]``, ``seq_index`` ``[N, L]``, oldest first): every frame
+        encoded once (under ``autocast``), then :meth:`rewards_from_features`."""
+        with autocast if autocast is not None else contextlib.nullcontext():
+            feats = self.encode_frames(frames).float()
+        return self.rewards_from_features(feats, seq_index.to(feats.device), current_index=current_index)
+
     def compute_reward(self, pixels_seq: torch.Tensor, pixels: torch.Tensor | None = None) -> torch.Tensor:
         """Rewards ``[..., 1]`` from ``o_seq,t+1`` (uint8 ``[..., L, 3, H, W]``)."""
         with _inference(self.encoder, *self._head_modules):
@@ -242,6 +252,51 @@ class SequenceReward(Transform):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(in_keys={self.in_keys}, out_keys={self.out_keys})"
+
+
+class StackedSequenceReward(SequenceReward):
+    """A :class:`SequenceReward` whose ``encoder`` reads a whole frame sequence at once
+    (``[N, L, 3, H, W]`` uint8 -> ``[N, D]``, e.g. the original D3IL behaviour encoder, which
+    stacks the frames on channels), so no per-frame feature exists to store: relabelling
+    gathers each row's sequence and encodes it, ``chunk`` sequences at a time.
+
+    Examples:
+        >>> import torch
+        >>> from torch import nn
+        >>> from torchrl_diffil.modules.d3il import StackedBehaviourEncoder
+        >>> enc, disc = StackedBehaviourEncoder(16), nn.Linear(1024, 1)
+        >>> reward = StackedSequenceReward(enc, disc, modules=[disc])
+        >>> reward.compute_reward(torch.zeros(5, 4, 3, 16, 16, dtype=torch.uint8)).shape
+        torch.Size([5, 1])
+    """
+
+    def __init__(self, *args, chunk: int = 512, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.chunk = chunk
+
+    def encode_frames(self, pixels: torch.Tensor, batch_size: int = 2048) -> torch.Tensor:
+        raise TypeError(f"{type(self).__name__} encodes whole sequences: use relabel() or compute_reward()")
+
+    def rewards_from_features(self, frame_features, seq_index, current_index=None):
+        raise TypeError(f"{type(self).__name__} has no per-frame features: use relabel() or compute_reward()")
+
+    def relabel(self, frames, seq_index, current_index=None, autocast=None) -> torch.Tensor:
+        if seq_index.ndim != 2:
+            raise ValueError(f"seq_index must be [N, L], got shape {list(seq_index.shape)}.")
+        seq_index = seq_index.to(frames.device)
+        out = []
+        with _inference(self.encoder, *self._head_modules):
+            for idx in seq_index.split(self.chunk):
+                with autocast if autocast is not None else contextlib.nullcontext():
+                    z = self.encoder(frames[idx])
+                out.append(self.head(z.float()))
+        return torch.cat(out) if out else frames.new_zeros((0, 1), dtype=torch.float32)
+
+    def compute_reward(self, pixels_seq: torch.Tensor, pixels: torch.Tensor | None = None) -> torch.Tensor:
+        lead = pixels_seq.shape[:-4]
+        with _inference(self.encoder, *self._head_modules):
+            z = self.encoder(pixels_seq.reshape(-1, *pixels_seq.shape[-4:]))
+            return self.head(z.float()).reshape(*lead, 1)
 
 
 class DIFFILReward(SequenceReward):

@@ -18,11 +18,14 @@ from torch import nn
 
 from ...data.buffer import relabel_frame_buffer
 
-__all__ = ["ImitationLearner", "LossCheck", "step_optimizers"]
+__all__ = ["ImitationLearner", "LossCheck", "StaticDatasets", "step_optimizers"]
 
 #: ``check(losses, where) -> bool``: ``True`` when every ``loss_*`` entry is finite; on a
 #: non-finite one it raises or (``on_nan=skip``) returns ``False`` and the step is skipped
 LossCheck = Callable[[TensorDict, str], bool]
+#: ``datasets(seed, names, size=None) -> {name: FrameBuffer}``: a run's static datasets as
+#: another seed's run would load them (cached; e.g. D3IL's pre-training, shared by seeds)
+StaticDatasets = Callable[..., dict]
 
 
 def step_optimizers(total: torch.Tensor, *optimizers: torch.optim.Optimizer) -> None:
@@ -69,6 +72,14 @@ class ImitationLearner:
         return self._autocast()
 
     # -- the per-epoch work ---------------------------------------------------------------------
+    def prepare(self, static_datasets: StaticDatasets) -> None:
+        """Work a fresh run does once before its first epoch (D3IL's pre-training); a resumed
+        run skips it (its checkpoint holds the result). Default: nothing."""
+
+    def model_steps(self, scheduled: int) -> int:
+        """How many model steps this epoch takes, of the ``scheduled`` (``scenario.model_train_num``)."""
+        return scheduled
+
     def optimizers(self) -> Mapping[str, torch.optim.Optimizer]:
         """The method's optimizers by name (checkpointed as ``opt_<name>``)."""
         return {}

@@ -1,43 +1,58 @@
 """``d3il``: D3IL (Choi et al., NeurIPS 2023; code ``sunghochoi122/D3IL``) as an
 :class:`~.base.ImitationLearner`, in the DIFF-IL paper's Table 1 setting.
 
-The D3IL code runs two phases: it pre-trains the feature model (encoders, generators and their
-critics; :meth:`~torchrl_diffil.objectives.D3ILLoss.feature_loss`) for 50,000 steps on batches
-of 8 sequences per buffer, then freezes it and trains the reward discriminator (20 updates
-per 1,000 environment steps, batches of 128) alongside SAC. On the shared per-epoch schedule
-of the DIFF-IL paper (Appendix B: ``model_train_num`` model steps per epoch on batches of
-``model_batch_size`` per buffer, then SAC), every model step here is
+Two schedules (``d3il.schedule``):
 
-1. while fewer than ``d3il.feature_steps`` model steps have run (counted over the whole run,
-   checkpointed): one feature-model step on the first ``d3il.feature_batch_size`` rows of each
-   buffer's batch (critics, encoders and generators updated together from one pass, as the
-   code does); afterwards the feature model is frozen, as the code's ``it_updates = 0``;
-2. one reward-discriminator step on the whole batch.
+``pretrain`` (the default, the code's): before the first epoch, the feature model (encoders,
+generators and their critics; :meth:`~torchrl_diffil.objectives.D3ILLoss.feature_loss`) trains
+for ``d3il.feature_steps`` (50,000) steps on batches of ``d3il.feature_batch_size`` (8)
+sequences of ``B^SE, B^SR, B^TR`` and a second draw of ``B^TR`` in the learner's slot (run_d3il.py:
+no learner data exists yet), Adam at ``d3il.feature_lr`` (3e-4). That model is cached with a
+manifest (:func:`pretrained_feature_model`: the datasets' checksums, the settings), built once
+per scenario on the ``d3il.pretrain_seed`` datasets and shared by every seed of it, then frozen
+(the code's ``it_updates = 0``). Each epoch then trains only the reward discriminator,
+``d3il.reward_steps_per_epoch`` (20: the code's ``0.02 * episode length`` per 1,000-step
+episode) steps on ``scenario.model_batch_size`` rows per buffer (128: the code's batch), before
+SAC. While it pre-trains, every ``d3il.pretrain_check_every`` steps a probe reward discriminator
+is fitted on the current features and its ``D`` on the target task's expert sequences is set
+against ``B^TR``'s (they should separate; ``pretrain.json`` beside the cached model).
 
-So the feature model and the reward discriminator train together from the first epoch (the
-code's two phases overlap; its 50,000 pre-training steps are more model steps than any of our
-budgets runs, so by default the feature model trains for the whole run), the reward
-discriminator takes ``model_train_num`` steps per epoch instead of 20, and the feature model's
-``B^TL`` batch is the learner's buffer (the code's pre-training uses ``B^TR`` there, having no
-learner data yet; its optional fine-tuning uses the learner's). Rewards: every ``B^TL`` row is
-relabelled with :func:`~torchrl_diffil.objectives.d3il.d3il_reward` of the reward
-discriminator on ``E_b^T(o_seq,t+1)``, each stored frame encoded once.
+``joint``: the feature model and the reward discriminator train together from the first epoch
+(one feature step on the first ``d3il.feature_batch_size`` rows, then one reward step on the
+whole batch, every model step, until ``d3il.feature_steps`` feature steps), which is what the
+first comparison runs used.
+
+Rewards: every ``B^TL`` row is relabelled with :func:`~torchrl_diffil.objectives.d3il.d3il_reward`
+of the reward discriminator on ``E_b^T(o_seq,t+1)``. SAC is the harness's (the paper's
+shared learner, lr 1e-3, α from 1 tuned, as the code's) on true target states; the code's 5,000
+random steps are ``B^TL``'s random initial rows.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
-from ...modules.d3il import D3ILModels, make_d3il_models
+from ... import __version__
+from ...data import atomic_save, dataset_checksum, default_data_dir, frame_replay_buffer, locked, safe_load
+from ...modules.d3il import NETWORKS, REWARD_DISCRIMINATOR_HIDDEN, D3ILModels, make_d3il_models
+from ...modules.networks import MLPHead
 from ...objectives import BUFFER_NAMES
 from ...objectives.d3il import D3ILLoss, REWARD_FORMS
-from ...transforms import SequenceReward
+from ...transforms import SequenceReward, StackedSequenceReward
 from ..common import adam
-from .base import ImitationLearner, LossCheck, step_optimizers
+from .base import ImitationLearner, LossCheck, StaticDatasets, step_optimizers
 
-__all__ = ["D3ILConfig", "D3ILLearner", "build_d3il", "d3il_reward_transform"]
+__all__ = ["D3ILConfig", "D3ILLearner", "SCHEDULES", "build_d3il", "d3il_reward_transform", "pretrained_feature_model",
+           "PRETRAIN_KEYS"]
+
+#: ``d3il.schedule``: the code's pre-train-then-freeze, or everything from the first epoch
+SCHEDULES = ("pretrain", "joint")
 
 
 @dataclass
@@ -47,13 +62,18 @@ class D3ILConfig:
     ``scenario.model_lr``."""
 
     # schedule
+    schedule: str = "pretrain"  # pretrain (the code's) | joint (module docstring)
     feature_steps: int = 50_000  # run_d3il.py pretrain_epochs: feature-model steps, then frozen (it_updates = 0)
     feature_batch_size: int = 8  # run_d3il.py it_batch_size: rows per buffer of a feature-model step
-    feature_lr: float | None = None  # None: scenario.model_lr (shared table); run_d3il.py it_lr = 3e-4
+    feature_lr: float | None = 3e-4  # run_d3il.py it_lr; None: scenario.model_lr (the joint runs' 1e-3)
     reward_lr: float | None = None  # None: scenario.model_lr; run_d3il.py d_learning_rate = 1e-3, the same
+    reward_steps_per_epoch: int = 20  # pretrain schedule: reward-discriminator steps an epoch (d3il.py 0.02 * 1000)
+    pretrain_seed: int = 0  # pretrain schedule: the datasets' seed and RNG of the shared pre-training
+    pretrain_check_every: int = 5_000  # pretrain schedule: feature steps between checkpoints and separation checks
     # networks
+    networks: str = "original"  # original (the code's CNNs) | shared (the DIFF-IL per-frame CNNs)
     domain_dim: int = 8  # run_d3il.py make_encoder_d: Dense(8)
-    frame_dim: int = 32  # our choice: the DIFF-IL encoder's feature size, the shared per-frame CNN
+    frame_dim: int = 32  # shared networks only: the DIFF-IL encoder's per-frame feature size
     # feature-model loss weights (run_d3il.py)
     c_gan_image: float = 1.0  # c_gan_trans
     c_gan_feature: float = 0.01  # c_gan_feat
@@ -81,9 +101,13 @@ def _check(cfg: D3ILConfig) -> None:
     def fail(key, why):
         raise ValueError(f"config key 'd3il.{key}' = {getattr(cfg, key)!r}: {why}")
 
-    for key in ("feature_batch_size", "domain_dim", "frame_dim"):
+    for key in ("feature_batch_size", "domain_dim", "frame_dim", "reward_steps_per_epoch", "pretrain_check_every"):
         if getattr(cfg, key) <= 0:
             fail(key, "must be positive")
+    if cfg.schedule not in SCHEDULES:
+        fail("schedule", f"valid: {', '.join(SCHEDULES)}")
+    if cfg.networks not in NETWORKS:
+        fail("networks", f"valid: {', '.join(NETWORKS)}")
     if cfg.feature_steps < 0:
         fail("feature_steps", "must be >= 0 (0: the feature model never trains)")
     for key in ("feature_lr", "reward_lr"):
@@ -102,7 +126,7 @@ def build_d3il(cfg, image_size: int) -> tuple[D3ILModels, D3ILLoss]:
     d = cfg.d3il
     _check(d)
     models = make_d3il_models(image_size, domain_dim=d.domain_dim, frame_dim=d.frame_dim,
-                              channels_last=cfg.channels_last)
+                              channels_last=cfg.channels_last, networks=d.networks)
     loss = D3ILLoss(
         models, c_gan_image=d.c_gan_image, c_gan_feature=d.c_gan_feature, c_recon=d.c_recon, c_cycle=d.c_cycle,
         c_feature_mean=d.c_feature_mean, c_feature_recon=d.c_feature_recon, c_feature_reg=d.c_feature_reg,
@@ -114,19 +138,124 @@ def build_d3il(cfg, image_size: int) -> tuple[D3ILModels, D3ILLoss]:
 
 
 def d3il_reward_transform(loss: D3ILLoss) -> SequenceReward:
-    """The D3IL reward as a TorchRL transform: ``E_b^T`` per frame, then
-    :meth:`D3ILLoss.reward_head` on the concatenated features (the networks by reference)."""
+    """The D3IL reward as a TorchRL transform: ``E_b^T`` (per frame for the shared CNNs, on the
+    stacked sequence for the original ones), then :meth:`D3ILLoss.reward_head` (the networks by
+    reference)."""
+    if loss.models.networks == "original":
+        return StackedSequenceReward.from_loss(loss)
     return SequenceReward.from_loss(loss)
+
+
+#: the ``d3il.<key>`` settings a pre-trained feature model depends on (its cache manifest)
+PRETRAIN_KEYS = ("networks", "feature_steps", "feature_batch_size", "feature_lr", "domain_dim", "frame_dim",
+                 "c_gan_image", "c_gan_feature", "c_recon", "c_cycle", "c_feature_mean", "c_feature_recon",
+                 "c_feature_reg", "c_feature_cycle", "domain_norm", "behaviour_norm", "critic_scale", "lambda_gp",
+                 "pretrain_seed")
+#: the pre-training's buffers: the code fills the learner's slot with a second draw of B^TR
+_PRETRAIN_SLOTS = {"source_expert": "source_expert", "source_random": "source_random",
+                   "target_random": "target_random", "target_learner": "target_random"}
+_PROBE_STEPS, _PROBE_ROWS = 200, 64
+
+
+def _pretrain_manifest(cfg, datasets: dict, bf16: bool) -> dict:
+    d, s = cfg.d3il, cfg.scenario
+    return {"format": 1, "code_version": __version__, "torch": torch.__version__.split("+")[0],
+            "source": s.source, "target": s.target, "source_shifts": list(s.source_shifts),
+            "target_shifts": list(s.target_shifts), "bf16": bool(bf16),
+            "model_lr": s.model_lr if d.feature_lr is None else None,
+            "settings": {k: asdict(d)[k] for k in PRETRAIN_KEYS},
+            "datasets": {n: dataset_checksum(datasets[n].data) for n in ("source_expert", "source_random", "target_random")}}
+
+
+def pretrained_feature_model(learner: "D3ILLearner", cfg, datasets: dict, *, root: str | Path | None = None,
+                             log=print) -> dict:
+    """The learner's feature model (encoders, generators, their critics) pre-trained as the D3IL
+    code does, from the cache when a model with the same manifest is there, else trained,
+    checkpointed every ``d3il.pretrain_check_every`` steps (a killed pre-training continues) and
+    stored with its manifest last. Returns the manifest (with ``wall_time_s`` and the probe
+    checks). ``datasets``: ``B^SE, B^SR, B^TR`` of seed ``d3il.pretrain_seed`` and
+    ``target_expert`` (for the probe only; never trained on). The global RNG is left as it was.
+
+    The cache lives under ``<data_dir>/d3il_pretrained/<scenario>_<hash of the manifest>``; a
+    stored manifest that differs from the requested one (another dataset, setting or version)
+    is never loaded: the model is trained again.
+    """
+    root = Path(root) if root is not None else Path(cfg.data_dir or default_data_dir())
+    expect = _pretrain_manifest(cfg, datasets, learner.bf16)
+    digest = hashlib.sha256(json.dumps(expect, sort_keys=True).encode()).hexdigest()[:12]
+    path = root / "d3il_pretrained" / f"{cfg.scenario.id}_{digest}"
+    path.mkdir(parents=True, exist_ok=True)
+    with locked(path.parent / f".{path.name}.lock"):
+        done = path / "manifest.json"
+        if done.exists():
+            stored = json.loads(done.read_text())
+            bad = [k for k in expect if stored.get(k) != expect[k]]
+            if not bad:
+                learner.load_feature_model(safe_load(path / "feature_model.pt"))
+                log(f"d3il: pre-trained feature model from {path} ({stored['settings']['feature_steps']} steps, "
+                    f"{stored['wall_time_s'] / 3600:.1f} h)")
+                return stored
+            log(f"d3il: cached feature model at {path} not reusable (manifest differs on {', '.join(bad)}): training again")
+            done.unlink()
+        rng = torch.get_rng_state()
+        try:
+            manifest = _pretrain(learner, cfg, datasets, path, expect, log)
+        finally:
+            torch.set_rng_state(rng)
+        atomic_save(learner.feature_model_state(), path / "feature_model.pt")
+        done.write_text(json.dumps(manifest, indent=2))
+        (path / "partial.pt").unlink(missing_ok=True)
+        return manifest
+
+
+def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: dict, log) -> dict:
+    d = cfg.d3il
+    g = torch.Generator().manual_seed(d.pretrain_seed)
+    views = {slot: frame_replay_buffer(datasets[name], keys=("pixels_seq",), generator=g)
+             for slot, name in _PRETRAIN_SLOTS.items()}
+    probe_views = {n: frame_replay_buffer(datasets[n], keys=("pixels_seq",), generator=g)
+                   for n in ("source_expert", "target_random", "target_expert")}
+    step, wall, checks = 0, 0.0, []
+    partial = path / "partial.pt"
+    if partial.exists():
+        state = safe_load(partial)
+        if state["expect"] == json.dumps(expect, sort_keys=True):
+            learner.load_feature_model(state["models"], state["opts"])
+            step, wall, checks = int(state["step"]), float(state["wall"]), json.loads(state["checks"])
+            g.set_state(state["generator"])
+            log(f"d3il: pre-training continues at step {step}")
+    torch.manual_seed(d.pretrain_seed)
+    learner.train()
+    t0, last, last_step = time.time() - wall, time.time(), step
+    while step < d.feature_steps:
+        batch = TensorDict({slot: views[slot].sample(d.feature_batch_size).to(learner.device) for slot in views},
+                           batch_size=[])
+        if learner.feature_step(batch):
+            step += 1
+        if step % d.pretrain_check_every == 0 or step == d.feature_steps:
+            check = {"step": step, **learner.probe_separation(probe_views)}
+            checks.append(check)
+            wall = time.time() - t0
+            (path / "pretrain.json").write_text(json.dumps({"manifest": expect, "checks": checks}, indent=2))
+            atomic_save({"models": learner.feature_model_state(), "opts": learner.feature_optimizer_state(),
+                         "step": step, "wall": wall, "checks": json.dumps(checks), "generator": g.get_state(),
+                         "expect": json.dumps(expect, sort_keys=True)}, partial)
+            log(f"d3il pre-training step {step}/{d.feature_steps} ({(time.time() - last) / max(step - last_step, 1):.2f} "
+                f"s/step): probe D target expert {check['probe_d_target_expert']:.3f}, B^TR "
+                f"{check['probe_d_target_random']:.3f}, translated expert {check['probe_d_translated_expert']:.3f}")
+            last, last_step = time.time(), step
+    return {**expect, "wall_time_s": time.time() - t0, "checks": checks}
 
 
 class D3ILLearner(ImitationLearner):
     """D3IL's networks, its three Adam optimizers (feature model, its critics, the reward
-    discriminator) and the model step of the module docstring.
+    discriminator) and the schedule of the module docstring.
 
-    Every image network is the DIFF-IL per-frame :class:`~torchrl_diffil.modules.networks.Encoder`
-    or :class:`~torchrl_diffil.modules.networks.Decoder` (:mod:`torchrl_diffil.modules.d3il`),
-    so the image methods compare on the same CNNs; 32x32 frames, SAC on true target states
-    and the per-epoch schedule are the DIFF-IL paper's shared setting.
+    With ``d3il.networks=shared`` every image network is the DIFF-IL per-frame
+    :class:`~torchrl_diffil.modules.networks.Encoder` or :class:`~torchrl_diffil.modules.networks.Decoder`
+    (:mod:`torchrl_diffil.modules.d3il`), so the image methods compare on the same CNNs; with
+    ``original`` (the default) they are the D3IL code's. 32x32 frames, SAC on true target
+    states and the per-epoch schedule are the DIFF-IL paper's shared setting.
     """
 
     batch_keys = ("pixels_seq",)
@@ -144,6 +273,9 @@ class D3ILLearner(ImitationLearner):
                       "feature_critic": adam(self.models.critic_parameters(), feature_lr),
                       "reward": adam(self.models.reward_parameters(), lr if d.reward_lr is None else d.reward_lr)}
         self.feature_steps_done = 0
+        self.pretrain_wall_s = 0.0
+        with self.autocast():
+            self.bf16 = torch.is_autocast_enabled(device.type)
 
     def optimizers(self):
         return self._opts
@@ -152,19 +284,104 @@ class D3ILLearner(ImitationLearner):
     def feature_model_frozen(self) -> bool:
         return self.feature_steps_done >= self.cfg.d3il.feature_steps
 
+    # -- the pre-training (schedule "pretrain") ----------------------------------------------
+    def prepare(self, static_datasets: StaticDatasets) -> None:
+        """Before a fresh run's first epoch: the pre-trained feature model (cached, shared by
+        seeds; :func:`pretrained_feature_model`), then frozen."""
+        d = self.cfg.d3il
+        if d.schedule != "pretrain" or self.feature_model_frozen:
+            return
+        datasets = static_datasets(d.pretrain_seed, ("source_expert", "source_random", "target_random"))
+        datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),
+                                        size=max(self.cfg.budget.health_expert_steps, 1000)))
+        manifest = pretrained_feature_model(self, self.cfg, datasets)
+        self.feature_steps_done = d.feature_steps
+        self.pretrain_wall_s = float(manifest["wall_time_s"])
+
+    def model_steps(self, scheduled: int) -> int:
+        """Pre-trained and frozen: ``d3il.reward_steps_per_epoch`` reward steps an epoch."""
+        if self.cfg.d3il.schedule == "pretrain" and self.feature_model_frozen:
+            return self.cfg.d3il.reward_steps_per_epoch
+        return scheduled
+
+    def feature_step(self, batch: TensorDict, check: LossCheck | None = None) -> bool:
+        """One feature-model step (critics, encoders and generators from one pass, as the code
+        updates them); ``False`` when ``check`` skipped it. Returns the logged terms in
+        :attr:`last_feature_terms`."""
+        with self.autocast():
+            feat = self.loss.feature_loss(batch)
+        self.last_feature_terms = feat
+        if check is not None and not check(feat, "feature_loss"):
+            return False
+        if check is None and not all(torch.isfinite(v).all() for k, v in feat.items() if k.startswith("loss_")):
+            raise FloatingPointError(f"non-finite D3IL feature loss at pre-training step {self.feature_steps_done + 1}")
+        total = sum(v for key, v in feat.items() if key.startswith("loss_"))
+        step_optimizers(total, self._opts["feature_model"], self._opts["feature_critic"])
+        return True
+
+    def feature_model_state(self) -> dict:
+        """The feature model and its critics (everything but the reward discriminator)."""
+        return {k: v for k, v in self.models.state_dict().items() if not k.startswith("reward_discriminator.")}
+
+    def feature_optimizer_state(self) -> dict:
+        return {n: self._opts[n].state_dict() for n in ("feature_model", "feature_critic")}
+
+    def load_feature_model(self, state: dict, optimizers: dict | None = None) -> None:
+        missing, unexpected = self.models.load_state_dict(state, strict=False)
+        if unexpected or any(not k.startswith("reward_discriminator.") for k in missing):
+            raise ValueError(f"not a D3IL feature model of these networks: missing {missing}, unexpected {unexpected}")
+        for n, st in (optimizers or {}).items():
+            self._opts[n].load_state_dict(st)
+
+    def probe_separation(self, views: dict) -> dict:
+        """Does the feature model separate the target expert from ``B^TR`` yet? A fresh reward
+        discriminator (the run's architecture) fitted for a few steps as phase 2 fits it
+        (translated expert vs ``B^TR``), then its mean ``D`` on translated expert sequences,
+        on the target task's own expert sequences (never trained on) and on ``B^TR``."""
+        probe = MLPHead(self.models.behaviour_dim, REWARD_DISCRIMINATOR_HIDDEN).to(self.device)
+        opt = adam(probe.parameters(), 1e-3)
+        enc = self.models.behaviour_encoder("target")
+
+        def draw(name):
+            return views[name].sample(_PROBE_ROWS)["pixels_seq"].to(self.device)
+
+        def features(batch):  # the phase-2 discriminator's inputs, as reward_features builds them
+            with torch.no_grad(), self.autocast():
+                z_e, z_n, _ = self.loss.reward_features(batch, target_random_share=1.0)
+            return z_e.float(), z_n.float()
+
+        def rows():
+            se, tr = draw("source_expert"), draw("target_random")
+            return TensorDict({"source_expert": {"pixels_seq": se}, "target_random": {"pixels_seq": tr},
+                               "target_learner": {"pixels_seq": tr}}, batch_size=[])
+        was = self.models.training
+        self.models.eval()
+        try:
+            for _ in range(_PROBE_STEPS):
+                z_e, z_n = features(rows())
+                logits = probe(torch.cat([z_e, z_n]))
+                labels = torch.cat([torch.ones(len(z_e), 1), torch.zeros(len(z_n), 1)]).to(logits)
+                step_optimizers(torch.nn.functional.binary_cross_entropy_with_logits(logits, labels), opt)
+            with torch.no_grad():
+                z_e, z_n = features(rows())
+                with self.autocast():
+                    z_t = enc(draw("target_expert")).flatten(1)
+                d = {k: float(torch.sigmoid(probe(z.float())).mean()) for k, z in
+                     (("probe_d_translated_expert", z_e), ("probe_d_target_random", z_n), ("probe_d_target_expert", z_t))}
+        finally:
+            self.models.train(was)
+        return d
+
+    # -- the epoch's model steps --------------------------------------------------------------
     def model_step(self, batch: TensorDict, step: int, check: LossCheck) -> dict:
         out: dict[str, torch.Tensor] = {}
         trains_features = not self.feature_model_frozen
-        if trains_features:
+        if trains_features:  # the joint schedule (or a pretrain schedule run without prepare())
             n = self.cfg.d3il.feature_batch_size
             small = TensorDict({name: batch[name][:n] for name in BUFFER_NAMES}, batch_size=[])
-            with self.autocast():
-                feat = self.loss.feature_loss(small)
-            if check(feat, "feature_loss"):
-                total = sum(v for key, v in feat.items() if key.startswith("loss_"))
-                step_optimizers(total, self._opts["feature_model"], self._opts["feature_critic"])
+            if self.feature_step(small, check):
                 self.feature_steps_done += 1  # a skipped (non-finite) step does not count
-            out.update(feat.items())
+            out.update(self.last_feature_terms.items())
         with self.autocast():
             rew = self.loss.reward_loss(batch)
         if check(rew, "reward_loss"):
@@ -190,12 +407,15 @@ class D3ILLearner(ImitationLearner):
             "d3il/reward_prob_target_learner": float(p_tl.mean()),
             "d3il/reward_saturated_target_learner": float(((p_tl < 1e-3) | (p_tl > 1 - 1e-3)).float().mean()),
             "d3il/feature_steps_done": float(self.feature_steps_done),
+            "d3il/pretrain_wall_s": self.pretrain_wall_s,
         }
 
     # the feature-model step count belongs to the run's state: a resumed run freezes on time
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "d3il_feature_steps_done": torch.tensor(self.feature_steps_done)}
+        return {**super().state_dict(), "d3il_feature_steps_done": torch.tensor(self.feature_steps_done),
+                "d3il_pretrain_wall_s": torch.tensor(self.pretrain_wall_s)}
 
     def load_state_dict(self, state) -> None:
         super().load_state_dict(state)
         self.feature_steps_done = int(state["d3il_feature_steps_done"])
+        self.pretrain_wall_s = float(state.get("d3il_pretrain_wall_s", 0.0))
