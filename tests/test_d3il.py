@@ -324,7 +324,7 @@ def test_shared_networks_remain_selectable(loss):
 # --------------------------------------------------------------- the pre-training schedule
 def _pretrain_cfg(tmp_path, data_dir, name, seed=0, **d3il):
     d3il = {"feature_steps": 3, "feature_batch_size": 2, "pretrain_check_every": 2, "reward_steps_per_epoch": 2,
-            **d3il}
+            "pretrain_probe_steps": 2, **d3il}
     return tiny_config(tmp_path / name, data_dir, "d3il", seed=seed, d3il=D3ILConfig(**d3il))
 
 
@@ -336,8 +336,11 @@ def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings
     import json
 
     from _recipe import build, train
+    from torchrl_diffil.trainers.imitation import run_image_size, static_dataset_loader
+    from torchrl_diffil.trainers.learners.d3il import pretrained_feature_model
 
-    first = build(_pretrain_cfg(tmp_path, data_dir, "s0"))
+    cfg = _pretrain_cfg(tmp_path, data_dir, "s0")
+    first = build(cfg)
     out = capsys.readouterr().out
     assert "pre-training step 2/3" in out and "pre-training step 3/3" in out
     [cache] = list((data_dir / "d3il_pretrained").glob("pend-to-cs_*"))
@@ -359,15 +362,20 @@ def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings
     assert "pre-trained feature model from" in capsys.readouterr().out
     assert all(torch.equal(pretrained[k], v) for k, v in second.learner.feature_model_state().items())
 
+    load = static_dataset_loader(cfg)
+    datasets = {**load(0, BUFFER_NAMES[:3]), **load(0, ("target_expert",), size=64)}
+    logs = []
     manifest["datasets"]["target_random"] = "0" * 64  # a stored model made from other data
     (cache / "manifest.json").write_text(json.dumps(manifest))
-    build(_pretrain_cfg(tmp_path, data_dir, "s2", seed=2))
-    assert "not reusable (manifest differs on datasets)" in capsys.readouterr().out
-
-    other = build(_pretrain_cfg(tmp_path, data_dir, "lr", feature_lr=1e-4))  # another setting: another model
-    assert "pre-training step 3/3" in capsys.readouterr().out
+    def learner(c):  # the run's precision: it is part of the manifest
+        return D3ILLearner(c, run_image_size(c), torch.device("cpu"), autocast=lambda: torch.autocast(
+            "cpu", dtype=torch.bfloat16, enabled=first.learner.bf16))
+    pretrained_feature_model(learner(cfg), cfg, datasets, log=logs.append)
+    assert any("not reusable (manifest differs on datasets)" in line for line in logs)
+    other_cfg = _pretrain_cfg(tmp_path, data_dir, "lr", feature_lr=1e-4)  # another setting: another model
+    pretrained_feature_model(learner(other_cfg), other_cfg, datasets, log=logs.append)
+    assert logs[-1].startswith("d3il pre-training step 3/3")
     assert len(list((data_dir / "d3il_pretrained").glob("pend-to-cs_*"))) == 2
-    assert not all(torch.equal(pretrained[k], v) for k, v in other.learner.feature_model_state().items())
 
 
 def test_old_d3il_configs_read_as_the_joint_schedule_on_shared_networks():

@@ -70,6 +70,7 @@ class D3ILConfig:
     reward_steps_per_epoch: int = 20  # pretrain schedule: reward-discriminator steps an epoch (d3il.py 0.02 * 1000)
     pretrain_seed: int = 0  # pretrain schedule: the datasets' seed and RNG of the shared pre-training
     pretrain_check_every: int = 5_000  # pretrain schedule: feature steps between checkpoints and separation checks
+    pretrain_probe_steps: int = 200  # pretrain schedule: steps of the probe discriminator at each check
     # networks
     networks: str = "original"  # original (the code's CNNs) | shared (the DIFF-IL per-frame CNNs)
     domain_dim: int = 8  # run_d3il.py make_encoder_d: Dense(8)
@@ -101,7 +102,8 @@ def _check(cfg: D3ILConfig) -> None:
     def fail(key, why):
         raise ValueError(f"config key 'd3il.{key}' = {getattr(cfg, key)!r}: {why}")
 
-    for key in ("feature_batch_size", "domain_dim", "frame_dim", "reward_steps_per_epoch", "pretrain_check_every"):
+    for key in ("feature_batch_size", "domain_dim", "frame_dim", "reward_steps_per_epoch", "pretrain_check_every",
+                "pretrain_probe_steps"):
         if getattr(cfg, key) <= 0:
             fail(key, "must be positive")
     if cfg.schedule not in SCHEDULES:
@@ -154,7 +156,7 @@ PRETRAIN_KEYS = ("networks", "feature_steps", "feature_batch_size", "feature_lr"
 #: the pre-training's buffers: the code fills the learner's slot with a second draw of B^TR
 _PRETRAIN_SLOTS = {"source_expert": "source_expert", "source_random": "source_random",
                    "target_random": "target_random", "target_learner": "target_random"}
-_PROBE_STEPS, _PROBE_ROWS = 200, 64
+_PROBE_ROWS = 64
 
 
 def _pretrain_manifest(cfg, datasets: dict, bf16: bool) -> dict:
@@ -292,8 +294,8 @@ class D3ILLearner(ImitationLearner):
         if d.schedule != "pretrain" or self.feature_model_frozen:
             return
         datasets = static_datasets(d.pretrain_seed, ("source_expert", "source_random", "target_random"))
-        datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),
-                                        size=max(self.cfg.budget.health_expert_steps, 1000)))
+        datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),  # the probe's; never trained on
+                                        size=max(self.cfg.budget.health_expert_steps, _PROBE_ROWS)))
         manifest = pretrained_feature_model(self, self.cfg, datasets)
         self.feature_steps_done = d.feature_steps
         self.pretrain_wall_s = float(manifest["wall_time_s"])
@@ -357,7 +359,7 @@ class D3ILLearner(ImitationLearner):
         was = self.models.training
         self.models.eval()
         try:
-            for _ in range(_PROBE_STEPS):
+            for _ in range(self.cfg.d3il.pretrain_probe_steps):
                 z_e, z_n = features(rows())
                 logits = probe(torch.cat([z_e, z_n]))
                 labels = torch.cat([torch.ones(len(z_e), 1), torch.zeros(len(z_n), 1)]).to(logits)
