@@ -434,7 +434,17 @@ def test_report_puts_comparison_methods_beside_their_paper_numbers_and_diffil_at
     lines = {line.split(" | ")[1]: line for line in cost.splitlines() if line.startswith("| CS-to-Pend |")}
     # the precision and CPU beside the cost: bf16 runs several times faster on CPUs with bf16 kernels
     assert lines["DIFF-IL"].startswith("| CS-to-Pend | DIFF-IL | quick, 6 epochs | 1 | 0.2 | 1234 | cpu, bf16, 1/1 | ")
-    assert lines["DIFF-IL"].endswith(" | Some CPU (AVX512) |") and lines["TPIL"].endswith(" | — |")
+    assert lines["DIFF-IL"].endswith(" | Some CPU (AVX512) | — |") and lines["TPIL"].endswith(" | — | — |")
+
+
+def test_cost_table_shows_a_shared_pretraining_apart_from_the_epochs(tmp_path):
+    from torchrl_diffil.analysis.tables import cost_table
+
+    d = _write_metrics(tmp_path / "d3il", "pend-to-cs", "d3il", 0, [1.0, 2.0], per_epoch=1)
+    for row in d["history"]:
+        row["d3il/pretrain_wall_s"] = 7200.0
+    line = cost_table([d]).splitlines()[-1]
+    assert line.startswith("| Pend-to-CS | D3IL |") and line.endswith(" | 2.0 |")
 
 
 def test_analysis_of_a_comparison_method_run_says_what_covers_it(tmp_path):

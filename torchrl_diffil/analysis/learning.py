@@ -33,6 +33,8 @@ PER_EPOCH_KEYS = (
     "labels/product_source_random_eval", "memory/peak_rss_mib", "health/flags", "health/verdict",
     # the learner's side, for telling a SAC collapse from a reward failure; the model phase's share of the cost
     "sac/alpha", "sac/entropy", "time/model_s", "diffil/frozen",
+    # D3IL: its pre-training's cost (built once per scenario, before the first epoch)
+    "d3il/pretrain_wall_s",
 )
 #: the sub-directories of a results directory: runs made to be reported, and screens, forks, history
 RESULT_KINDS = ("runs", "study")

@@ -135,13 +135,15 @@ def run_cost(metrics: dict) -> tuple[float | None, float | None]:
 
 def cost_table(runs: list[dict]) -> str:
     """Compute cost beside accuracy: per scenario, method and budget, the mean wall time per
-    epoch and the largest peak memory over its runs, and the runs' device and threads."""
+    epoch and the largest peak memory over its runs, the runs' device and threads, and a one-off
+    pre-training they share (D3IL's), which their epochs do not include."""
     groups: dict[tuple, list] = {}
     for m in runs:
         groups.setdefault((m["scenario"], m["method"], run_budget(m)), []).append(m)
     scenarios, methods = _scenario_order({k[0] for k in groups}), _method_order({k[1] for k in groups})
     lines = ["| scenario | method | budget | runs | s / epoch | peak memory (MiB) | device, precision, threads "
-             "(model/RL) | CPU (torch kernels) |", "| --- | --- | --- | ---: | ---: | ---: | --- | --- |"]
+             "(model/RL) | CPU (torch kernels) | one-off pre-training (h) |",
+             "| --- | --- | --- | ---: | ---: | ---: | --- | --- | ---: |"]
     for key in sorted(groups, key=lambda k: (scenarios.index(k[0]), methods.index(k[1]), k[2])):
         costs = [run_cost(m) for m in groups[key]]
         secs = [c[0] for c in costs if c[0] is not None]
@@ -149,8 +151,16 @@ def cost_table(runs: list[dict]) -> str:
         lines.append(f"| {scenario_title(key[0])} | {method_label(key[1])} | {key[2]} | {len(groups[key])} | "
                      f"{f'{np.mean(secs):.1f}' if secs else '—'} | {f'{max(mems):.0f}' if mems else '—'} | "
                      f"{'; '.join(sorted({_run_settings(m) for m in groups[key]}))} | "
-                     f"{'; '.join(sorted({_run_cpu(m) for m in groups[key]}))} |")
+                     f"{'; '.join(sorted({_run_cpu(m) for m in groups[key]}))} | "
+                     f"{_pretrain_hours(groups[key])} |")
     return "\n".join(lines)
+
+
+def _pretrain_hours(runs: list[dict]) -> str:
+    """The wall time of a pre-training the runs share (D3IL's feature model, built once per
+    scenario and cached), in hours; ``—`` for methods without one."""
+    secs = [r["d3il/pretrain_wall_s"] for m in runs for r in m["history"] if r.get("d3il/pretrain_wall_s")]
+    return f"{max(secs) / 3600:.1f}" if secs else "—"
 
 
 def _run_settings(metrics: dict) -> str:
