@@ -64,8 +64,11 @@ def summarize(a) -> str:
     out = a.results / a.kind / f"learning_{name}.json"
     if a.failure and a.stopped is None:
         sys.exit("--failure needs --stopped REASON: why the run stopped")
-    s = summarize_run(a.run_dir, out, tag=a.tag, stopped=a.stopped, failure=a.failure, same_as=same_as,
-                      machine=machine_info())
+    try:
+        s = summarize_run(a.run_dir, out, tag=a.tag, stopped=a.stopped, failure=a.failure, same_as=same_as,
+                          machine=machine_info())
+    except ValueError as err:  # another run's result under this name: never overwritten
+        sys.exit(str(err))
     keys = ("scenario", "tag", "seed", "epochs_done", "env_steps", "wall_time_s", "final_return_last10_mean",
             "best_epoch_return", "stop_reason", "final_eval", "health")
     return json.dumps({k: s[k] for k in keys}, indent=1) + f"\nwrote {out}\n"

@@ -94,6 +94,22 @@ def test_stop_reason_is_kept_and_shown(results, tmp_path):
         results.cli("summarize", run, "--tag", "t", "--failure")
 
 
+def test_another_runs_result_is_never_overwritten(results, tmp_path):
+    """A result JSON under the same name that is not an earlier summary of this run (fewer
+    epochs stored, or other returns) is refused and left as it was."""
+    _summarize(results, tmp_path, 6)
+    path = tmp_path / "results" / "runs" / "learning_pend-to-pend_t.json"
+    before = path.read_text()
+    with pytest.raises(SystemExit, match="holds another run's result \\(6 epochs stored, this run has 4\\)"):
+        _summarize(results, tmp_path, 4)
+    other = _metrics(8)
+    other["eval_returns"] = [1.0] * 8
+    with pytest.raises(SystemExit, match="its evaluation returns are not this run's"):
+        results.cli("summarize", _write_run(tmp_path, other), "--tag", "t")
+    assert path.read_text() == before
+    assert _summarize(results, tmp_path, 7)["epochs_done"] == 7  # the same run, further on
+
+
 def test_curves_figure(results, tmp_path):
     _summarize(results, tmp_path, 6)
     results.cli("curves", "--scenario", "pend-to-pend", "pend-to-pend_t")

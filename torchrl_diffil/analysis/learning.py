@@ -113,6 +113,10 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
     }
     out = Path(out)
     previous = json.loads(out.read_text()) if out.exists() else {}
+    clash = _another_run(previous, summary)
+    if clash:
+        raise ValueError(f"{out} holds another run's result ({clash}); it is left as it is: give this run its own "
+                         "--tag, or move that file away first")
     if stopped is not None:
         summary["stop_reason"], summary["stopped_for_failure"] = stopped, bool(failure and stopped)
     elif summary["complete"]:
@@ -126,6 +130,20 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
         refs = {**refs, "paper DIFF-IL": paper["diffil"][0]}
     plot_learning_curve(m, out.with_suffix(".png"), refs)
     return summary
+
+
+def _another_run(previous: dict, summary: dict) -> str:
+    """Why ``previous`` (a stored result JSON) is not an earlier summary of the run ``summary``
+    describes, or ``""``: a run's evaluation returns only grow, so an earlier summary of it has
+    no more epochs and its returns begin the new ones."""
+    if not previous:
+        return ""
+    old, new = previous.get("eval_returns", []), summary["eval_returns"]
+    if previous.get("epochs_done", 0) > summary["epochs_done"]:
+        return f"{previous['epochs_done']} epochs stored, this run has {summary['epochs_done']}"
+    if old != new[:len(old)]:
+        return "its evaluation returns are not this run's"
+    return ""
 
 
 def check_same_as(m: dict, scenario: str, scenario_dir: Path, base_dir: Path, steps: int = SAME_AS_STEPS) -> dict:
