@@ -350,6 +350,8 @@ def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings
     assert [c["step"] for c in checks] == [2, 3]
     assert all(0 <= c[k] <= 1 for c in checks for k in ("probe_d_target_expert", "probe_d_target_random"))
     pretrained = _feature_state(first.learner)
+    actor_at_start = {k: v.clone() for k, v in first.sac.actor.state_dict().items()}
+    reward_at_start = {k: v.clone() for k, v in first.learner.models.reward_discriminator.state_dict().items()}
     train(first)  # phase 2: the reward discriminator (2 steps) and SAC; the feature model stays
     after = first.learner.feature_model_state()
     assert all(torch.equal(pretrained[k], after[k]) for k in pretrained)
@@ -361,6 +363,10 @@ def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings
     second = build(_pretrain_cfg(tmp_path, data_dir, "s1", seed=1))  # another seed: the same cached model
     assert "pre-trained feature model from" in capsys.readouterr().out
     assert all(torch.equal(pretrained[k], v) for k, v in second.learner.feature_model_state().items())
+    again = build(_pretrain_cfg(tmp_path, data_dir, "s0_again"))  # seed 0 again, from the cache: the same start
+    assert all(torch.equal(actor_at_start[k], v) for k, v in again.sac.actor.state_dict().items())
+    assert all(torch.equal(reward_at_start[k], v)
+               for k, v in again.learner.models.reward_discriminator.state_dict().items())
 
     load = static_dataset_loader(cfg)
     datasets = {**load(0, BUFFER_NAMES[:3]), **load(0, ("target_expert",), size=64)}

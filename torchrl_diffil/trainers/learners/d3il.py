@@ -293,10 +293,17 @@ class D3ILLearner(ImitationLearner):
         d = self.cfg.d3il
         if d.schedule != "pretrain" or self.feature_model_frozen:
             return
-        datasets = static_datasets(d.pretrain_seed, ("source_expert", "source_random", "target_random"))
-        datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),  # the probe's; never trained on
-                                        size=max(self.cfg.budget.health_expert_steps, _PROBE_ROWS)))
-        manifest = pretrained_feature_model(self, self.cfg, datasets)
+        # building another seed's datasets draws from the global RNG: the run must not depend on the cache
+        rng, threads = torch.get_rng_state(), torch.get_num_threads()
+        try:
+            torch.set_num_threads(self.cfg.threads_model)
+            datasets = static_datasets(d.pretrain_seed, ("source_expert", "source_random", "target_random"))
+            datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),  # the probe's; never trained on
+                                            size=max(self.cfg.budget.health_expert_steps, _PROBE_ROWS)))
+            manifest = pretrained_feature_model(self, self.cfg, datasets)
+        finally:
+            torch.set_rng_state(rng)
+            torch.set_num_threads(threads)
         self.feature_steps_done = d.feature_steps
         self.pretrain_wall_s = float(manifest["wall_time_s"])
 
