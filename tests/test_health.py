@@ -355,3 +355,13 @@ def test_a_checkpoint_without_the_model_step_count_refuses_to_freeze(tmp_path, d
     frozen = _tiny_trainer(tmp_path, data_dir, "new", diffil={"freeze_after_epochs": 3})
     with pytest.raises(ValueError, match="predates diffil.freeze_after_epochs"):
         frozen.learner.load_state_dict(state)
+
+
+def test_a_target_without_a_shipped_expert_runs_with_the_expert_checks_off(tmp_path, data_dir):
+    """Acrobot is only ever a target and ships no expert: the run goes on, and says which checks are off."""
+    from torchrl_diffil.data import FrameBuffer
+    from torchrl_diffil.trainers import imitation as il
+
+    cfg = tiny_config(tmp_path, data_dir, scenario=dict(id="pend-to-acrobot", source="pend", target="acrobot"))
+    with pytest.warns(UserWarning, match="no expert shipped for the target 'acrobot'.*checks are off"):
+        assert il.make_health_rows(cfg, {"target_random": FrameBuffer(capacity=1)}) == {}

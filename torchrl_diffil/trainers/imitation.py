@@ -41,6 +41,7 @@ from torchrl.data import ReplayBuffer
 
 from ..data import STATE_ROWS, FrameBuffer, frame_replay_buffer, load_or_build_dataset, transitions_from_rollout
 from ..data.datasets import collect_transitions
+from ..data.experts import expert_info
 from ..envs import ENV_SPECS, make_env, registered_description, render_revision
 from ..modules.fused import cpu_bf16_supported
 from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
@@ -139,10 +140,17 @@ def make_buffers(cfg: DIFFILRunConfig) -> dict[str, FrameBuffer]:
 def make_health_rows(cfg: DIFFILRunConfig, buffers: dict[str, FrameBuffer]) -> dict[str, FrameBuffer]:
     """Rows the "reward exploited" and "reward pays random behaviour" checks score each epoch:
     ``budget.health_expert_steps`` of the target's own expert (evaluation only) and as many
-    ``B^TR`` rows (whole episodes from its start). Empty when the check is off or the method
-    reads no ``B^TR`` (oracle SAC, GWIL: no per-row reward)."""
+    ``B^TR`` rows (whole episodes from its start). Empty when the check is off, the method
+    reads no ``B^TR`` (oracle SAC, GWIL: no per-row reward) or no expert is shipped for the
+    target (a warning says so)."""
     n = cfg.budget.health_expert_steps
     if not n or "target_random" not in buffers:
+        return {}
+    try:
+        expert_info(cfg.scenario.target)
+    except FileNotFoundError:  # e.g. acrobot, a target only: the paper's number is its reference
+        warnings.warn(f"no expert shipped for the target {cfg.scenario.target!r}: the 'reward exploited' and "
+                      "'reward pays random behaviour' checks are off for this run", stacklevel=2)
         return {}
     expert = load_static_datasets(cfg, progress=cfg.progress, names=("target_expert",), size=n)["target_expert"]
     return {"target_expert": expert, "target_random": FrameBuffer(data=buffers["target_random"].data[:n])}
