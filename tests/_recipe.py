@@ -32,7 +32,8 @@ def fill(run):
 
 def model_phase(run):
     s = run.cfg.scenario
-    return il.model_phase(run.learner, run.replay.model, s.model_train_num, s.model_batch_size, run.device,
+    return il.model_phase(run.learner, run.replay.model, run.learner.model_steps(s.model_train_num),
+                          s.model_batch_size, run.device,
                           il.finite_check(run.cfg.on_nan, lambda: run.epoch))
 
 

@@ -384,6 +384,40 @@ def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings
     assert len(list((data_dir / "d3il_pretrained").glob("pend-to-cs_*"))) == 2
 
 
+def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir):
+    """Killed after its first check, the pre-training continues from the checkpoint and ends
+    with the weights of an uninterrupted one (the RNG states are part of the checkpoint)."""
+    from torchrl_diffil.trainers.imitation import run_image_size, static_dataset_loader
+    from torchrl_diffil.trainers.learners.d3il import pretrained_feature_model
+
+    cfg = _pretrain_cfg(tmp_path, data_dir, "kill", feature_steps=4, pretrain_check_every=2)
+    load = static_dataset_loader(cfg)
+    datasets = load(0, BUFFER_NAMES[:3])
+
+    def learner():  # the same initial weights each time, as a restarted run has
+        torch.manual_seed(0)
+        return D3ILLearner(cfg, run_image_size(cfg), torch.device("cpu"))
+    whole = learner()
+    pretrained_feature_model(whole, cfg, datasets, root=tmp_path / "whole", log=lambda line: None)
+
+    killed, calls = learner(), []
+    step = killed.feature_step
+
+    def dies_at_the_third(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return step(*args, **kwargs)
+    killed.feature_step = dies_at_the_third
+    with pytest.raises(KeyboardInterrupt):
+        pretrained_feature_model(killed, cfg, datasets, root=tmp_path / "killed", log=lambda line: None)
+    logs, resumed = [], learner()
+    pretrained_feature_model(resumed, cfg, datasets, root=tmp_path / "killed", log=logs.append)
+    assert "d3il: pre-training continues at step 2" in logs
+    want, got = whole.feature_model_state(), resumed.feature_model_state()
+    assert all(torch.equal(want[k], got[k]) for k in want)
+
+
 def test_old_d3il_configs_read_as_the_joint_schedule_on_shared_networks():
     from torchrl_diffil.trainers.config import config_from_dict, variant_options
 
@@ -392,3 +426,5 @@ def test_old_d3il_configs_read_as_the_joint_schedule_on_shared_networks():
     cfg = config_from_dict(old)
     assert (cfg.d3il.schedule, cfg.d3il.networks) == ("joint", "shared")
     assert variant_options({"method": "diffil", "d3il": {"feature_steps": 50000}}) == {}  # not a D3IL run
+    ablation = {"method": "no_frame_label", "diffil": {"critic_rows": "random"}}  # an ablation reads diffil's
+    assert variant_options(ablation) == {"diffil.critic_rows": "random"}

@@ -195,12 +195,18 @@ def load_or_build_dataset(env_id: str, policy_name: str, *, size: int = 50_000, 
 
 
 @contextlib.contextmanager
-def locked(lock_path: Path):
-    """An exclusive ``flock`` on ``lock_path`` for the block: jobs sharing a cache build an entry once."""
+def locked(lock_path: Path, waiting=None):
+    """An exclusive ``flock`` on ``lock_path`` for the block: jobs sharing a cache build an entry
+    once. ``waiting()`` is called first when another job holds the lock (e.g. to say so)."""
     import fcntl
 
     with open(lock_path, "w") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if waiting is not None:
+                waiting()
+            fcntl.flock(fh, fcntl.LOCK_EX)
         try:
             yield
         finally:

@@ -2,7 +2,8 @@
 NeurIPS 2023; code ``sunghochoi122/D3IL``, ``algorithms/run_imitation/run_d3il.py``) built on
 the DIFF-IL per-frame CNNs.
 
-Thirteen networks, one :class:`D3ILModels` container:
+Thirteen networks, one :class:`D3ILModels` container (the classes of ``networks="shared"``; the
+original networks, the default, are listed below the table):
 
 ==================================  ==============================  ====================================
 D3IL (code name)                    class                           attribute of :class:`D3ILModels`
@@ -19,8 +20,8 @@ reward discriminator                :class:`~.networks.MLPHead`    ``reward_disc
 (``expert_disc``)
 ==================================  ==============================  ====================================
 
-Where these differ from the D3IL code, they follow the DIFF-IL paper's shared setting (the same
-CNNs for every image method, so the methods compare on equal footing):
+With ``networks="shared"`` (the first comparison runs' networks) they differ from the D3IL code
+as follows, to follow the DIFF-IL paper's shared setting (the same CNNs for every image method):
 
 * Every CNN is the DIFF-IL per-frame :class:`~.networks.Encoder` (LeakyReLU, Xavier init). The
   code's behaviour encoder convolves the 4 frames stacked on the channel axis into a
@@ -64,6 +65,7 @@ __all__ = [
     "DOMAINS",
     "NETWORKS",
     "ORIGINAL_CONVS",
+    "ORIGINAL_DECONVS",
     "SequenceGenerator",
     "SequenceImageCritic",
     "StackedBehaviourEncoder",
@@ -85,8 +87,11 @@ DOMAINS = ("source", "target")
 #: ``networks``: the D3IL code's own CNNs, or the DIFF-IL per-frame CNNs every image method shares
 NETWORKS = ("original", "shared")
 #: (filters, stride) of the 3x3 ReLU convolutions of every original D3IL CNN (run_d3il.py
-#: ``make_encoder_e`` / ``make_encoder_d`` / ``make_trans_disc``); the generator runs them backwards
+#: ``make_encoder_e`` / ``make_encoder_d`` / ``make_trans_disc``)
 ORIGINAL_CONVS = ((16, 1), (16, 1), (32, 2), (32, 1), (64, 2), (64, 1))
+#: (filters, stride) of the original generator's 3x3 ReLU transposed convolutions (run_d3il.py
+#: ``make_generator``: stride 2 where ``i > 2 and i % 2 == 1``), then a linear 1x1 one to ``3L`` channels
+ORIGINAL_DECONVS = ((64, 1), (64, 1), (32, 2), (32, 1), (16, 2), (16, 1))
 
 
 class SequenceGenerator(nn.Module):
@@ -268,9 +273,9 @@ class PooledDomainEncoder(_OriginalCNN):
 
 class TiledGenerator(_OriginalCNN):
     """The original D3IL generator of one domain (d3il.py ``Generator``): the behaviour feature
-    reshaped to its ``(64, H/4, W/4)`` map; before every transposed convolution (the encoder's
-    six, backwards, then a linear 1x1 one to ``3L`` channels) the domain feature is tiled over
-    the map and concatenated to it. ``(z_d [N, D_d], z_b [N, 64 H W / 16])`` -> float sequences
+    reshaped to its ``(64, H/4, W/4)`` map; before every transposed convolution
+    (:data:`ORIGINAL_DECONVS`, then a linear 1x1 one to ``3L`` channels) the domain feature is
+    tiled over the map and concatenated to it. ``(z_d [N, D_d], z_b [N, 64 H W / 16])`` -> float sequences
     ``[N, L, 3, H, W]`` in the code's ``(0, 1)`` pixel scale (unbounded: the last layer is linear).
 
     Examples:
@@ -285,8 +290,7 @@ class TiledGenerator(_OriginalCNN):
         self.domain_dim = domain_dim
         self.map_shape = (ORIGINAL_CONVS[-1][0], image_size // 4, image_size // 4)
         layers, in_ch = [], self.map_shape[0]
-        # the encoder's layers in reverse: the stride-2 ones undo its halvings
-        for filters, stride in reversed(ORIGINAL_CONVS):
+        for filters, stride in ORIGINAL_DECONVS:  # the two stride-2 layers undo the encoder's halvings
             layers.append(nn.ConvTranspose2d(in_ch + domain_dim, filters, 3, stride=stride, padding=1,
                                              output_padding=stride - 1))
             in_ch = filters

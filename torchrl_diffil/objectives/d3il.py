@@ -337,7 +337,7 @@ class D3ILLoss(BufferBatchLoss):
         >>> out = loss_fn(td)
         >>> sorted(k for k in out.keys() if k.startswith("loss_"))[:4]
         ['loss_cycle', 'loss_feature_adversarial', 'loss_feature_critic', 'loss_feature_cycle']
-        >>> loss_fn.reward_head(torch.zeros(3, 4 * 32)).shape
+        >>> loss_fn.reward_head(torch.zeros(3, loss_fn.models.behaviour_dim)).shape
         torch.Size([3, 1])
         >>> loss_fn.set_keys(pixels_seq="frames")  # read ("<buffer>", "frames") instead
         >>> loss_fn.in_keys[0]

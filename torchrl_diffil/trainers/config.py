@@ -204,14 +204,15 @@ def migrate_config(d: dict) -> dict:
 def variant_options(config: dict) -> dict:
     """Of a run's stored config (``metrics.json["config"]``, either shape), the
     :data:`METHOD_OPTIONS` whose value is not today's default, ``{"section.key": value}``; an
-    option the config lacks predates it and ran as its default. A method's own section counts
-    only for that method's runs (``sac`` for all)."""
+    option the config lacks predates it and ran as its default. A learner's section counts only
+    for the runs of methods it trains (``diffil`` for DIFF-IL and its ablations; ``sac`` for all)."""
     config, default = migrate_config(config), DIFFILRunConfig()
     out = {}
     for path in METHOD_OPTIONS:
         section, key = path.split(".")
-        if section != "sac" and config.get("method", "diffil") != section:
-            continue
+        method = METHODS.get(config.get("method", "diffil"))
+        if section != "sac" and (method.learner if method else config.get("method")) != section:
+            continue  # another learner's section (the DIFF-IL ablations read diffil's)
         if key in config.get(section, {}) and config[section][key] != getattr(getattr(default, section), key):
             out[path] = config[section][key]
     return out

@@ -32,6 +32,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -40,6 +41,8 @@ from tensordict import TensorDict
 
 from ... import __version__
 from ...data import atomic_save, dataset_checksum, default_data_dir, frame_replay_buffer, locked, safe_load
+from ...data.experts import expert_info
+from ...transforms.shifts import canonical_shifts
 from ...modules.d3il import NETWORKS, REWARD_DISCRIMINATOR_HIDDEN, D3ILModels, make_d3il_models
 from ...modules.networks import MLPHead
 from ...objectives import BUFFER_NAMES
@@ -159,53 +162,69 @@ _PRETRAIN_SLOTS = {"source_expert": "source_expert", "source_random": "source_ra
 _PROBE_ROWS = 64
 
 
-def _pretrain_manifest(cfg, datasets: dict, bf16: bool) -> dict:
+def _pretrain_manifest(learner: "D3ILLearner", cfg, datasets: dict) -> dict:
+    """What a pre-trained feature model depends on, as JSON reads it back (so a stored manifest
+    compares equal to a requested one): versions, the networks' architecture (a hash of their
+    printed layers), the envs and their shifts, the precision, the settings, the datasets."""
     d, s = cfg.d3il, cfg.scenario
-    return {"format": 1, "code_version": __version__, "torch": torch.__version__.split("+")[0],
-            "source": s.source, "target": s.target, "source_shifts": list(s.source_shifts),
-            "target_shifts": list(s.target_shifts), "bf16": bool(bf16),
-            "model_lr": s.model_lr if d.feature_lr is None else None,
-            "settings": {k: asdict(d)[k] for k in PRETRAIN_KEYS},
-            "datasets": {n: dataset_checksum(datasets[n].data) for n in ("source_expert", "source_random", "target_random")}}
+    expect = {"format": 2, "code_version": __version__, "torch": torch.__version__.split("+")[0],
+              "architecture": hashlib.sha256(repr(learner.models).encode()).hexdigest()[:16],
+              "source": s.source, "target": s.target, "source_shifts": canonical_shifts(s.source_shifts),
+              "target_shifts": canonical_shifts(s.target_shifts), "bf16": bool(learner.bf16),
+              "model_lr": s.model_lr if d.feature_lr is None else None,
+              "settings": {k: asdict(d)[k] for k in PRETRAIN_KEYS},
+              "datasets": {n: dataset_checksum(datasets[n].data)
+                           for n in ("source_expert", "source_random", "target_random")}}
+    return json.loads(json.dumps(expect))
+
+
+def _rng_devices(device: torch.device) -> list:
+    return [device] if device.type == "cuda" else []
 
 
 def pretrained_feature_model(learner: "D3ILLearner", cfg, datasets: dict, *, root: str | Path | None = None,
                              log=print) -> dict:
     """The learner's feature model (encoders, generators, their critics) pre-trained as the D3IL
     code does, from the cache when a model with the same manifest is there, else trained,
-    checkpointed every ``d3il.pretrain_check_every`` steps (a killed pre-training continues) and
-    stored with its manifest last. Returns the manifest (with ``wall_time_s`` and the probe
-    checks). ``datasets``: ``B^SE, B^SR, B^TR`` of seed ``d3il.pretrain_seed`` and
-    ``target_expert`` (for the probe only; never trained on). The global RNG is left as it was.
+    checkpointed every ``d3il.pretrain_check_every`` steps (a killed pre-training continues
+    where it stopped, RNG state included) and stored with its manifest last. Returns the
+    manifest (with ``wall_time_s`` and the probe checks). ``datasets``: ``B^SE, B^SR, B^TR`` of
+    seed ``d3il.pretrain_seed`` and, for the probe only (never trained on), ``target_expert``
+    when the target has a shipped expert. The RNGs are left as they were.
 
     The cache lives under ``<data_dir>/d3il_pretrained/<scenario>_<hash of the manifest>``; a
-    stored manifest that differs from the requested one (another dataset, setting or version)
-    is never loaded: the model is trained again.
+    stored manifest that differs from the requested one (another dataset, setting, architecture
+    or version) is never loaded: the model is trained again. Jobs of other seeds wait for the
+    one that trains it.
     """
     root = Path(root) if root is not None else Path(cfg.data_dir or default_data_dir())
-    expect = _pretrain_manifest(cfg, datasets, learner.bf16)
+    expect = _pretrain_manifest(learner, cfg, datasets)
     digest = hashlib.sha256(json.dumps(expect, sort_keys=True).encode()).hexdigest()[:12]
     path = root / "d3il_pretrained" / f"{cfg.scenario.id}_{digest}"
     path.mkdir(parents=True, exist_ok=True)
-    with locked(path.parent / f".{path.name}.lock"):
+    with locked(path.parent / f".{path.name}.lock",
+                waiting=lambda: log(f"d3il: waiting for another job pre-training {path}")):
         done = path / "manifest.json"
         if done.exists():
-            stored = json.loads(done.read_text())
+            try:
+                stored = json.loads(done.read_text())
+            except json.JSONDecodeError:
+                stored = {}
             bad = [k for k in expect if stored.get(k) != expect[k]]
             if not bad:
                 learner.load_feature_model(safe_load(path / "feature_model.pt"))
                 log(f"d3il: pre-trained feature model from {path} ({stored['settings']['feature_steps']} steps, "
                     f"{stored['wall_time_s'] / 3600:.1f} h)")
                 return stored
-            log(f"d3il: cached feature model at {path} not reusable (manifest differs on {', '.join(bad)}): training again")
+            log(f"d3il: cached feature model at {path} not reusable (manifest differs on {', '.join(bad)}): "
+                "training again")
             done.unlink()
-        rng = torch.get_rng_state()
-        try:
+        with torch.random.fork_rng(devices=_rng_devices(learner.device)):
             manifest = _pretrain(learner, cfg, datasets, path, expect, log)
-        finally:
-            torch.set_rng_state(rng)
         atomic_save(learner.feature_model_state(), path / "feature_model.pt")
-        done.write_text(json.dumps(manifest, indent=2))
+        tmp = done.with_name(done.name + ".tmp")  # the manifest last, and whole: it marks the model complete
+        tmp.write_text(json.dumps(manifest, indent=2))
+        tmp.replace(done)
         (path / "partial.pt").unlink(missing_ok=True)
         return manifest
 
@@ -215,9 +234,8 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
     g = torch.Generator().manual_seed(d.pretrain_seed)
     views = {slot: frame_replay_buffer(datasets[name], keys=("pixels_seq",), generator=g)
              for slot, name in _PRETRAIN_SLOTS.items()}
-    probe_views = {n: frame_replay_buffer(datasets[n], keys=("pixels_seq",), generator=g)
-                   for n in ("source_expert", "target_random", "target_expert")}
     step, wall, checks = 0, 0.0, []
+    torch.manual_seed(d.pretrain_seed)
     partial = path / "partial.pt"
     if partial.exists():
         state = safe_load(partial)
@@ -225,25 +243,29 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
             learner.load_feature_model(state["models"], state["opts"])
             step, wall, checks = int(state["step"]), float(state["wall"]), json.loads(state["checks"])
             g.set_state(state["generator"])
+            torch.set_rng_state(state["rng"])
             log(f"d3il: pre-training continues at step {step}")
-    torch.manual_seed(d.pretrain_seed)
     learner.train()
     t0, last, last_step = time.time() - wall, time.time(), step
     while step < d.feature_steps:
         batch = TensorDict({slot: views[slot].sample(d.feature_batch_size).to(learner.device) for slot in views},
                            batch_size=[])
-        if learner.feature_step(batch):
-            step += 1
+        learner.feature_step(batch, where=f"D3IL pre-training step {step + 1}")
+        step += 1
         if step % d.pretrain_check_every == 0 or step == d.feature_steps:
-            check = {"step": step, **learner.probe_separation(probe_views)}
+            # the probe draws from its own streams: how often it runs does not change the model
+            with torch.random.fork_rng(devices=_rng_devices(learner.device)):
+                torch.manual_seed(d.pretrain_seed + step)
+                check = {"step": step, **learner.probe_separation(datasets, seed=d.pretrain_seed + step)}
             checks.append(check)
             wall = time.time() - t0
             (path / "pretrain.json").write_text(json.dumps({"manifest": expect, "checks": checks}, indent=2))
             atomic_save({"models": learner.feature_model_state(), "opts": learner.feature_optimizer_state(),
                          "step": step, "wall": wall, "checks": json.dumps(checks), "generator": g.get_state(),
-                         "expect": json.dumps(expect, sort_keys=True)}, partial)
+                         "rng": torch.get_rng_state(), "expect": json.dumps(expect, sort_keys=True)}, partial)
+            target = check.get("probe_d_target_expert")
             log(f"d3il pre-training step {step}/{d.feature_steps} ({(time.time() - last) / max(step - last_step, 1):.2f} "
-                f"s/step): probe D target expert {check['probe_d_target_expert']:.3f}, B^TR "
+                f"s/step): probe D target expert {'-' if target is None else f'{target:.3f}'}, B^TR "
                 f"{check['probe_d_target_random']:.3f}, translated expert {check['probe_d_translated_expert']:.3f}")
             last, last_step = time.time(), step
     return {**expect, "wall_time_s": time.time() - t0, "checks": checks}
@@ -294,16 +316,20 @@ class D3ILLearner(ImitationLearner):
         if d.schedule != "pretrain" or self.feature_model_frozen:
             return
         # building another seed's datasets draws from the global RNG: the run must not depend on the cache
-        rng, threads = torch.get_rng_state(), torch.get_num_threads()
-        try:
+        threads = torch.get_num_threads()
+        with torch.random.fork_rng(devices=_rng_devices(self.device)):
             torch.set_num_threads(self.cfg.threads_model)
             datasets = static_datasets(d.pretrain_seed, ("source_expert", "source_random", "target_random"))
-            datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),  # the probe's; never trained on
-                                            size=max(self.cfg.budget.health_expert_steps, _PROBE_ROWS)))
+            try:
+                expert_info(self.cfg.scenario.target)
+            except FileNotFoundError:  # e.g. acrobot: the probe then sets translated expert against B^TR only
+                warnings.warn(f"no expert shipped for the target {self.cfg.scenario.target!r}: the pre-training "
+                              "probe cannot score the target expert's own sequences", stacklevel=2)
+            else:
+                datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),  # the probe's; never trained on
+                                                size=max(self.cfg.budget.health_expert_steps, _PROBE_ROWS)))
             manifest = pretrained_feature_model(self, self.cfg, datasets)
-        finally:
-            torch.set_rng_state(rng)
-            torch.set_num_threads(threads)
+        torch.set_num_threads(threads)
         self.feature_steps_done = d.feature_steps
         self.pretrain_wall_s = float(manifest["wall_time_s"])
 
@@ -313,17 +339,19 @@ class D3ILLearner(ImitationLearner):
             return self.cfg.d3il.reward_steps_per_epoch
         return scheduled
 
-    def feature_step(self, batch: TensorDict, check: LossCheck | None = None) -> bool:
+    def feature_step(self, batch: TensorDict, check: LossCheck | None = None, *, where: str = "feature_loss") -> bool:
         """One feature-model step (critics, encoders and generators from one pass, as the code
-        updates them); ``False`` when ``check`` skipped it. Returns the logged terms in
-        :attr:`last_feature_terms`."""
+        updates them); ``False`` when ``check`` skipped it (without ``check`` a non-finite loss
+        raises, naming ``where``). The logged terms are kept in :attr:`last_feature_terms`."""
         with self.autocast():
             feat = self.loss.feature_loss(batch)
         self.last_feature_terms = feat
-        if check is not None and not check(feat, "feature_loss"):
+        if check is not None and not check(feat, where):
             return False
-        if check is None and not all(torch.isfinite(v).all() for k, v in feat.items() if k.startswith("loss_")):
-            raise FloatingPointError(f"non-finite D3IL feature loss at pre-training step {self.feature_steps_done + 1}")
+        if check is None:
+            bad = [k for k, v in feat.items() if k.startswith("loss_") and not torch.isfinite(v).all()]
+            if bad:
+                raise FloatingPointError(f"non-finite {', '.join(bad)} at {where}")
         total = sum(v for key, v in feat.items() if key.startswith("loss_"))
         step_optimizers(total, self._opts["feature_model"], self._opts["feature_critic"])
         return True
@@ -342,11 +370,16 @@ class D3ILLearner(ImitationLearner):
         for n, st in (optimizers or {}).items():
             self._opts[n].load_state_dict(st)
 
-    def probe_separation(self, views: dict) -> dict:
+    def probe_separation(self, datasets: dict, seed: int = 0) -> dict:
         """Does the feature model separate the target expert from ``B^TR`` yet? A fresh reward
-        discriminator (the run's architecture) fitted for a few steps as phase 2 fits it
-        (translated expert vs ``B^TR``), then its mean ``D`` on translated expert sequences,
-        on the target task's own expert sequences (never trained on) and on ``B^TR``."""
+        discriminator (the run's architecture) fitted for ``d3il.pretrain_probe_steps`` BCE steps
+        (without phase 2's gradient penalty) on translated expert against ``B^TR`` features, then
+        its mean ``D`` on translated expert sequences, on ``B^TR`` and, when ``datasets`` has it,
+        on the target task's own expert sequences (``target_expert``, never trained on). Its
+        draws come from a generator seeded with ``seed``."""
+        g = torch.Generator().manual_seed(seed)
+        views = {n: frame_replay_buffer(datasets[n], keys=("pixels_seq",), generator=g)
+                 for n in ("source_expert", "target_random", "target_expert") if n in datasets}
         probe = MLPHead(self.models.behaviour_dim, REWARD_DISCRIMINATOR_HIDDEN).to(self.device)
         opt = adam(probe.parameters(), 1e-3)
         enc = self.models.behaviour_encoder("target")
@@ -354,32 +387,32 @@ class D3ILLearner(ImitationLearner):
         def draw(name):
             return views[name].sample(_PROBE_ROWS)["pixels_seq"].to(self.device)
 
-        def features(batch):  # the phase-2 discriminator's inputs, as reward_features builds them
+        def features():  # the phase-2 discriminator's inputs, as reward_features builds them
+            se, tr = draw("source_expert"), draw("target_random")
+            batch = TensorDict({"source_expert": {"pixels_seq": se}, "target_random": {"pixels_seq": tr},
+                                "target_learner": {"pixels_seq": tr}}, batch_size=[])
             with torch.no_grad(), self.autocast():
                 z_e, z_n, _ = self.loss.reward_features(batch, target_random_share=1.0)
             return z_e.float(), z_n.float()
 
-        def rows():
-            se, tr = draw("source_expert"), draw("target_random")
-            return TensorDict({"source_expert": {"pixels_seq": se}, "target_random": {"pixels_seq": tr},
-                               "target_learner": {"pixels_seq": tr}}, batch_size=[])
         was = self.models.training
         self.models.eval()
         try:
             for _ in range(self.cfg.d3il.pretrain_probe_steps):
-                z_e, z_n = features(rows())
+                z_e, z_n = features()
                 logits = probe(torch.cat([z_e, z_n]))
                 labels = torch.cat([torch.ones(len(z_e), 1), torch.zeros(len(z_n), 1)]).to(logits)
                 step_optimizers(torch.nn.functional.binary_cross_entropy_with_logits(logits, labels), opt)
             with torch.no_grad():
-                z_e, z_n = features(rows())
-                with self.autocast():
-                    z_t = enc(draw("target_expert")).flatten(1)
-                d = {k: float(torch.sigmoid(probe(z.float())).mean()) for k, z in
-                     (("probe_d_translated_expert", z_e), ("probe_d_target_random", z_n), ("probe_d_target_expert", z_t))}
+                z_e, z_n = features()
+                groups = [("probe_d_translated_expert", z_e), ("probe_d_target_random", z_n)]
+                if "target_expert" in views:
+                    with self.autocast():
+                        groups.append(("probe_d_target_expert", enc(draw("target_expert")).flatten(1)))
+                out = {k: float(torch.sigmoid(probe(z.float())).mean()) for k, z in groups}
         finally:
             self.models.train(was)
-        return d
+        return out
 
     # -- the epoch's model steps --------------------------------------------------------------
     def model_step(self, batch: TensorDict, step: int, check: LossCheck) -> dict:
@@ -388,7 +421,7 @@ class D3ILLearner(ImitationLearner):
         if trains_features:  # the joint schedule (or a pretrain schedule run without prepare())
             n = self.cfg.d3il.feature_batch_size
             small = TensorDict({name: batch[name][:n] for name in BUFFER_NAMES}, batch_size=[])
-            if self.feature_step(small, check):
+            if self.feature_step(small, check, where="feature_loss"):
                 self.feature_steps_done += 1  # a skipped (non-finite) step does not count
             out.update(self.last_feature_terms.items())
         with self.autocast():
