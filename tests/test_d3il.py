@@ -421,10 +421,12 @@ def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir):
 def test_old_d3il_configs_read_as_the_joint_schedule_on_shared_networks():
     from torchrl_diffil.trainers.config import config_from_dict, variant_options
 
-    old = {"method": "d3il", "d3il": {"feature_steps": 50000, "feature_lr": None}}
+    old = {"method": "d3il", "d3il": {"feature_steps": 50000, "feature_lr": None, "reward_target_random_share": 0.5}}
     assert variant_options(old) == {"d3il.schedule": "joint", "d3il.networks": "shared", "d3il.feature_lr": None}
     cfg = config_from_dict(old)
     assert (cfg.d3il.schedule, cfg.d3il.networks) == ("joint", "shared")
     assert variant_options({"method": "diffil", "d3il": {"feature_steps": 50000}}) == {}  # not a D3IL run
+    partial = config_from_dict({"method": "d3il", "d3il": {"feature_steps": 1000}})  # by hand: today's defaults
+    assert (partial.d3il.schedule, partial.d3il.networks, partial.d3il.feature_steps) == ("pretrain", "original", 1000)
     ablation = {"method": "no_frame_label", "diffil": {"critic_rows": "random"}}  # an ablation reads diffil's
     assert variant_options(ablation) == {"diffil.critic_rows": "random"}

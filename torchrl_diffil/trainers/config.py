@@ -181,9 +181,11 @@ MOVED_KEYS = {"rl_batch_size": "sac.batch_size", "sac_lr": "sac.lr", "sac_alpha_
               **{f.name: f"diffil.{f.name}" for f in fields(DIFFILConfig)}}
 
 
-#: keys added with a new default to a section older runs stored whole, and the value those runs
-#: ran as (a stored ``d3il`` section without ``schedule`` trained jointly on the shared CNNs)
-ADDED_KEYS = {"d3il": ("schedule", {"schedule": "joint", "networks": "shared"})}
+#: keys added with a new default to a section older runs stored whole, and the values those runs
+#: ran as: ``{section: (the added key, a key every stored section had, values)}`` (a stored ``d3il``
+#: section without ``schedule`` trained jointly on the shared CNNs; a partial section written by
+#: hand, without the old key, is not a stored one and keeps today's defaults)
+ADDED_KEYS = {"d3il": ("schedule", "reward_target_random_share", {"schedule": "joint", "networks": "shared"})}
 
 
 def migrate_config(d: dict) -> dict:
@@ -195,9 +197,10 @@ def migrate_config(d: dict) -> dict:
         if old in d:
             section, key = new.split(".")
             out.setdefault(section, {}).setdefault(key, d[old])
-    for section, (marker, values) in ADDED_KEYS.items():
-        if isinstance(out.get(section), dict) and out[section] and marker not in out[section]:
-            out[section].update(values)
+    for section, (added, stored, values) in ADDED_KEYS.items():
+        sec = out.get(section)
+        if isinstance(sec, dict) and stored in sec and added not in sec:
+            sec.update(values)
     return out
 
 
