@@ -17,7 +17,11 @@ pendulum view) each group's steps are also split by the pole's true state after 
 (cos θ > 0.8) / down (cos θ < −0.8) / between, still (|θ̇| < 1 rad/s) or moving, with the share
 of steps and the mean learned reward, ``F_f`` and ``F_s`` in each: what the reward pays for, and
 which label says so; for a pole source the same for the source expert's own episodes
-(``source_expert_pole_states``).
+(``source_expert_pole_states``). For a cartpole target the upright steps are also split by how far
+the cart is from the rail's centre (|x| < 0.5 / 0.5–1.2 / > 1.2 m, ``upright_by_cart_position``):
+the true reward's centring term against what the learned reward pays (a pendulum expert shows no
+cart). ``--rollouts N`` also rolls the checkpoint's actor out deterministically N times (seeds
+1000, 1001, ...) and stores the true state and reward every 50 steps (``rollouts``).
 """
 from __future__ import annotations
 
@@ -35,24 +39,52 @@ use_recipe_defaults()  # before the env modules import mujoco
 
 #: where a pole task's dm_control observation holds cos θ (1: upright) and θ̇, by dm_control domain
 POLE_STATE = {"cartpole": (1, 4), "pendulum": (0, 2)}
+#: where a cart task's dm_control observation holds the cart's position
+CART_POSITION = {"cartpole": 0}
+#: bins of |cart position| (m) of the centring split
+CART_BINS = (0.5, 1.2)
+
+
+def _domain(env_id: str):
+    from torchrl_diffil.envs.paper import make_backend
+
+    return getattr(make_backend(env_id), "domain", None)
 
 
 def pole_state_indices(env_id: str):
     """:data:`POLE_STATE` of ``env_id``'s dm_control domain (a registered view of it too), else None."""
-    from torchrl_diffil.envs.paper import make_backend
-
-    return POLE_STATE.get(getattr(make_backend(env_id), "domain", None))
+    return POLE_STATE.get(_domain(env_id))
 
 
-def _pole_states(episodes, analysed, pole) -> dict:
+def cart_position_bins(next_obs, per_step: dict, cos_index: int, x_index: int) -> dict:
+    """Of the steps after which the pole is up (cos θ > 0.8): share and the mean of each
+    ``per_step`` series per |cart position| bin (:data:`CART_BINS`)."""
+    import numpy as np
+
+    up = next_obs[:, cos_index] > 0.8
+    x = np.abs(next_obs[:, x_index])
+    lo, hi = CART_BINS
+    bins = {f"|x|<{lo}": x < lo, f"{lo}<=|x|<{hi}": (x >= lo) & (x < hi), f"|x|>={hi}": x >= hi}
+    return {name: {"share_of_upright": float((sel & up).sum() / max(up.sum(), 1)),
+                   **{k: float(v[sel & up].mean()) if (sel & up).any() else None for k, v in per_step.items()}}
+            for name, sel in bins.items()}
+
+
+def _per_step(episodes, analysed):
+    """The steps' next observations and per-step series of the scored episodes."""
     import numpy as np
 
     next_obs = np.concatenate([e.buffer.data["next_observation"][e.rows].float().numpy() for e in episodes])
     # transition t is scored at o_t+1: the labels of the frames after each step
     per_step = {"learned_per_step": np.concatenate([r["reward"] for r in analysed]),
+                "true_per_step": np.concatenate([r["true_reward"] for r in analysed]),
                 "frame_label": np.concatenate([r["frame_label"][1:] for r in analysed]),
                 "seq_label": np.concatenate([r["seq_label"][1:] for r in analysed])}
-    return pole_state_bins(next_obs, per_step, *pole)
+    return next_obs, per_step
+
+
+def _pole_states(episodes, analysed, pole) -> dict:
+    return pole_state_bins(*_per_step(episodes, analysed), *pole)
 
 
 def pole_state_bins(next_obs, per_step: dict, cos_index: int, vel_index: int) -> dict:
@@ -80,13 +112,14 @@ def main(argv=None) -> dict:
     p.add_argument("--expert-steps", type=int, default=None,
                    help="size of the target expert dataset scored (default: the run's budget.dataset_size; a "
                         "smaller one is quicker to build, e.g. the run's budget.health_expert_steps)")
+    p.add_argument("--rollouts", type=int, default=0, help="deterministic actor rollouts to record (default 0)")
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args(argv)
     import numpy as np
     import torch
     from scipy.stats import spearmanr  # scipy comes with POT (method=gwil's dependency)
 
-    from torchrl_diffil.analysis.episodes import buffer_episodes
+    from torchrl_diffil.analysis.episodes import buffer_episodes, rollout_learner_episode
     from torchrl_diffil.analysis.features import episode_analysis
     from torchrl_diffil.analysis.runs import learner_rows, load_run
     from torchrl_diffil.trainers.imitation import load_static_datasets
@@ -104,6 +137,7 @@ def main(argv=None) -> dict:
     out = {"run_dir": str(Path(a.run_dir)), "scenario": s.id, "seed": cfg.seed, "epoch": run.epoch, "groups": {}}
     scored = {}
     pole = pole_state_indices(run.target)
+    cart = CART_POSITION.get(_domain(run.target))
     for name, episodes in groups.items():
         rows = [episode_analysis(run, e) for e in episodes]
         learned = np.array([r["reward"].sum() for r in rows])
@@ -119,6 +153,9 @@ def main(argv=None) -> dict:
         }
         if pole and rows:
             out["groups"][name]["pole_states"] = _pole_states(episodes, rows, pole)
+        if cart is not None and rows:
+            out["groups"][name]["upright_by_cart_position"] = cart_position_bins(
+                *_per_step(episodes, rows), pole[0], cart)
     # the same breakdown on the source expert's own episodes: what the labels learned in its domain
     source_pole = pole_state_indices(run.source)
     if source_pole:
@@ -135,6 +172,12 @@ def main(argv=None) -> dict:
     true_all = np.concatenate([v[1] for v in scored.values()])
     out["rank_correlation_all_episodes"] = float(spearmanr(learned_all, true_all).statistic) \
         if len(learned_all) > 2 and true_all.std() > 0 else None
+    out["rollouts"] = []
+    for i in range(a.rollouts):  # the actor's own behaviour, states the buffers' pixels do not show
+        d = rollout_learner_episode(run, seed=1000 + i).buffer.data
+        obs, r = d["next_observation"].float().numpy(), d["reward"].reshape(-1).float().numpy()
+        out["rollouts"].append({"seed": 1000 + i, "true_return": float(r.sum()), "every": 50,
+                                "next_observation": obs[::50].round(3).tolist(), "reward": r[::50].round(3).tolist()})
     path = ROOT / "benchmarks" / "results" / "study" / f"reward_check_{a.name}.json"
     path.write_text(json.dumps(out, indent=2))
     print(json.dumps(out, indent=1))

@@ -3,6 +3,7 @@
     python recipes/analyze.py runs/diffil/cs-to-pend/diffil/seed0                 # all three
     python recipes/analyze.py <run_dir> --figures tsne --n-per-buffer 500 --out docs/analysis
     python recipes/analyze.py <run_dir> --tl-episode rollout                      # roll the actor out
+    python recipes/analyze.py <run_dir> --result benchmarks/results/runs/<name>.json   # numbers into its result
 
 Writes into ``--out`` (default ``<run_dir>/analysis``):
 
@@ -12,7 +13,8 @@ Writes into ``--out`` (default ``<run_dir>/analysis``):
   source-expert frame with the nearest feature above each, a target-random episode below;
 * ``reward_analysis.png`` — paper Fig. 7 / Appendix D: frame label, sequence label and reward
   along a TL and a TR episode, with the true target reward for reference;
-* ``analysis.json`` — the numbers behind them.
+* ``analysis.json`` — the numbers behind them (with ``--result``, also stored in the run's
+  result JSON, where ``recipes/results.py summarize`` keeps them).
 
 See :mod:`torchrl_diffil.analysis.episodes` (which TL episode) and
 :mod:`torchrl_diffil.analysis.features` (features, labels, rewards, indices) for the conventions.
@@ -54,6 +56,8 @@ def main(argv=None) -> dict:
     p.add_argument("--rollout-steps", type=int, default=None, help="rollout length (default: episode length)")
     p.add_argument("--seed", type=int, default=0, help="seed of the t-SNE rows and initialisation")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--result", type=Path, default=None, metavar="JSON",
+                   help="also store the numbers under 'analysis' in this run's result JSON (recipes/results.py)")
     a = p.parse_args(argv)
     import torch
 
@@ -61,6 +65,7 @@ def main(argv=None) -> dict:
     from torchrl_diffil.analysis import figures as F
     from torchrl_diffil.analysis.common import json_safe
     from torchrl_diffil.analysis.episodes import learner_episode
+    from torchrl_diffil.analysis.learning import attach_analysis
     from torchrl_diffil.analysis.runs import load_run
     from torchrl_diffil.analysis.tsne import require_sklearn
     from torchrl_diffil.trainers.config import ConfigError
@@ -96,6 +101,13 @@ def main(argv=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     (out / "analysis.json").write_text(json.dumps(json_safe(result), indent=2))
     print(f"numbers: {out / 'analysis.json'}")
+    if a.result:
+        try:
+            attach_analysis(a.result, {**json_safe(result), "figures": str(out)}, scenario=run.scenario,
+                            method=run.method, seed=run.cfg.seed, eval_returns=run.eval_returns)
+        except (FileNotFoundError, ValueError) as err:
+            p.exit(2, f"error: {err}\n")
+        print(f"stored under 'analysis' in {a.result}")
     return result
 
 

@@ -15,6 +15,7 @@ draw tables and figures from such JSONs.
     python recipes/results.py curves --scenario pend-to-cs pend-to-cs_d3il_view_stable pend-to-cs_trackcam_s1
     python recipes/results.py report cs-to-pend_trackcam pend-to-cs_tpil     # Table 1's view, docs/learning/report
     python recipes/results.py status          # where DIFF-IL stands on each paper scenario, from runs/
+    python recipes/results.py alignment pend-to-cs_ltr10_150   # the numbers of its analysis figures (analyze.py --result)
     # every generated table of README.md and docs/ again, each from the command its comment names
     python recipes/results.py tables
 
@@ -99,6 +100,12 @@ def study(a) -> str:
     return study_table(_results(a), upto=a.upto)
 
 
+def alignment(a) -> str:
+    from torchrl_diffil.analysis.learning import alignment_table
+
+    return alignment_table(_results(a))
+
+
 def study_plot(a) -> str:
     from torchrl_diffil.analysis.learning import study_figure
 
@@ -161,7 +168,8 @@ def parser() -> argparse.ArgumentParser:
                         "and step identically (the result keeps the run's own scenario id)")
     s.set_defaults(func=summarize)
     for name, func, what in (("table", table, "one row per run"), ("study", study, "the stability study's columns"),
-                             ("report", report, "Table 1's view, into docs/learning/report")):
+                             ("report", report, "Table 1's view, into docs/learning/report"),
+                             ("alignment", alignment, "the numbers of the results' analysis figures (recipes/analyze.py)")):
         s = sub.add_parser(name, help=what)
         s.add_argument("names", nargs="+")
         if name == "study":

@@ -104,6 +104,22 @@ def test_cross_domain_nn_rate_by_hand():
     assert math.isnan(cross_domain_nn_rate(feats[:2], groups[:2]))  # no target point
 
 
+
+def test_nearest_buffer_shares_by_hand():
+    from torchrl_diffil.analysis.features import SOURCE_BUFFERS, nearest_buffer_shares
+
+    # 1-D: SE 0, SR 10, TR 0.1 and 4.9, TL 5.5
+    feats = torch.tensor([[0.0], [10.0], [0.1], [4.9], [5.5]])
+    groups = np.array(["source_expert", "source_random", "target_random", "target_random", "target_learner"])
+    shares = nearest_buffer_shares(feats, groups)
+    assert shares["target_random"] == {"source_expert": 0.5, "source_random": 0.0, "target_random": 0.0,
+                                       "target_learner": 0.5}
+    assert shares["source_random"]["target_learner"] == 1.0 and shares["target_learner"]["target_random"] == 1.0
+    # among the source's points only: both TR points are nearer SE, the TL point nearer SR
+    among = nearest_buffer_shares(feats, groups, SOURCE_BUFFERS)
+    assert among == {"target_random": {"source_expert": 1.0, "source_random": 0.0},
+                     "target_learner": {"source_expert": 0.0, "source_random": 1.0}}
+
 # ------------------------------------------------------------------------------------ report
 def _write_metrics(path: Path, scenario, method, seed, returns, epochs_planned=None, per_epoch=2):
     """A metrics.json like recipes/diffil.py's: ``per_epoch`` eval episodes per epoch."""
@@ -274,9 +290,16 @@ def test_analyze_writes_the_three_figures(tiny_run, tmp_path):
     from torchrl_diffil.analysis import figures as F
     from torchrl_diffil.analysis.common import BUFFER_LABELS
 
-    out = tmp_path / "analysis"
+    from torchrl_diffil.analysis.learning import summarize_run
+
+    out, res = tmp_path / "analysis", tmp_path / "result.json"
+    summarize_run(tiny_run, res)
+    other = json.loads(res.read_text())
+    other["seed"] += 1
+    (tmp_path / "other.json").write_text(json.dumps(other))
     result = _recipe("analyze").main([str(tiny_run), "--out", str(out), "--n-per-buffer", "30", "--tsne-iters",
-                                      "250", "--frames", "6", "--tl-episode", "rollout", "--rollout-steps", "20"])
+                                      "250", "--frames", "6", "--tl-episode", "rollout", "--rollout-steps", "20",
+                                      "--result", str(res)])
     assert _png_size(out / "tsne.png") == F.TSNE_SIZE
     assert _png_size(out / "image_mapping.png") == F.image_mapping_size(6, with_random=True)
     assert _png_size(out / "reward_analysis.png") == F.REWARD_SIZE
@@ -289,6 +312,26 @@ def test_analyze_writes_the_three_figures(tiny_run, tmp_path):
         assert saved["tsne"][kind]["kl_divergence"] is None  # --tsne-iters 250: NaN, saved as null
     assert len(saved["mapping"]["se_rows"]) == 6 and saved["reward"]["TL"]["steps"] == 20
     assert result["mapping"]["tl_steps"][-1] == 20
+    shares = saved["tsne"]["frame"]["nearest_buffer_shares"]
+    assert set(shares) == set(BUFFER_LABELS) and all(sum(r.values()) == pytest.approx(1) for r in shares.values())
+    assert set(saved["tsne"]["frame"]["nearest_source_buffer_shares"]) == {"target_random", "target_learner"}
+    # the numbers are in the run's result JSON, and a later summary of the run keeps them
+    assert json.loads(res.read_text())["analysis"]["tsne"] == saved["tsne"]
+    assert summarize_run(tiny_run, res)["analysis"]["figures"] == str(out)
+    from torchrl_diffil.analysis.learning import alignment_table
+
+    rows = alignment_table([("r", json.loads(res.read_text()))]).splitlines()[2:]
+    assert [r.split(" | ")[2] for r in rows] == ["frame", "sequence"]
+    assert f"{100 * saved['tsne']['frame']['cross_domain_nn_rate']:.0f} %" == rows[0].split(" | ")[3]
+    with pytest.raises(ValueError, match="no analysis"):
+        alignment_table([("o", other)])
+    # another run's result is refused and left as it was
+    before = (tmp_path / "other.json").read_text()
+    with pytest.raises(SystemExit):
+        _recipe("analyze").main([str(tiny_run), "--out", str(tmp_path / "a2"), "--figures", "reward",
+                                 "--tl-episode", "rollout", "--rollout-steps", "5",
+                                 "--result", str(tmp_path / "other.json")])
+    assert (tmp_path / "other.json").read_text() == before
 
 
 def test_report_on_a_real_run(tiny_run, tmp_path):

@@ -256,6 +256,13 @@ def test_reward_check_splits_steps_by_the_poles_true_state():
     assert bins["between_moving"]["learned_per_step"] == 3.0 and bins["down_still"]["learned_per_step"] == 4.0
     assert bins["between_still"] == {"share": 0.0, "learned_per_step": None}
     assert sum(b["share"] for b in bins.values()) == pytest.approx(1.0)
+    # the upright steps split by the cart's distance from the centre (cartpole targets only)
+    assert mod.CART_POSITION.get(mod._domain("cs")) == 0 and mod.CART_POSITION.get(mod._domain("pend")) is None
+    obs[:, 0] = [0.1, -1.5, 0.0, 0.0]
+    cart = mod.cart_position_bins(obs, {"learned_per_step": np.array([1.0, 2.0, 3.0, 4.0])}, cos_i, 0)
+    assert cart["|x|<0.5"] == {"share_of_upright": 0.5, "learned_per_step": 1.0}
+    assert cart["|x|>=1.2"] == {"share_of_upright": 0.5, "learned_per_step": 2.0}
+    assert cart["0.5<=|x|<1.2"]["learned_per_step"] is None
 
 
 def test_model_step_cost_times_each_methods_own_schedule(tmp_path, monkeypatch):

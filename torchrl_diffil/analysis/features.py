@@ -23,7 +23,7 @@ from .episodes import Episode
 from .runs import RunAnalysis
 
 __all__ = ["encode_sequences", "source_expert_bank", "episode_analysis", "cross_domain_nn_rate",
-           "SOURCE_BUFFERS"]
+           "nearest_buffer_shares", "SOURCE_BUFFERS"]
 
 #: the buffers of the source domain (the others are the target's)
 SOURCE_BUFFERS = ("source_expert", "source_random")
@@ -99,13 +99,34 @@ def episode_analysis(run: RunAnalysis, episode: Episode) -> dict:
     }
 
 
+def _nearest(features: torch.Tensor, candidates: np.ndarray) -> np.ndarray:
+    """Index of each point's nearest other point (Euclidean) among the ``candidates`` mask."""
+    d = torch.cdist(features, features)
+    d.fill_diagonal_(float("inf"))
+    d[:, torch.as_tensor(~candidates)] = float("inf")
+    return d.argmin(1).numpy()
+
+
+def nearest_buffer_shares(features: torch.Tensor, groups: np.ndarray, among: tuple[str, ...] | None = None) -> dict:
+    """For each buffer, the share of its points whose nearest other point (in feature space)
+    lies in each buffer: ``{buffer: {neighbour buffer: share}}``, rows summing to 1.
+
+    ``among`` restricts the neighbours to those buffers (e.g. :data:`SOURCE_BUFFERS`: does a
+    target-learner frame land on the source expert's frames or on the source random ones?),
+    and the rows to the other buffers' points.
+    """
+    names = list(dict.fromkeys(groups.tolist()))
+    allowed = names if among is None else [n for n in names if n in among]
+    nn = groups[_nearest(features, np.isin(groups, allowed))]
+    rows = names if among is None else [n for n in names if n not in among]
+    return {a: {b: float((nn[groups == a] == b).mean()) for b in allowed} for a in rows if allowed}
+
+
 def cross_domain_nn_rate(features: torch.Tensor, groups: np.ndarray) -> float:
     """Fraction of target points (TR, TL) whose nearest other point (Euclidean, in feature
     space) is a source point (SE, SR): near 0 when the domains separate, about the source
     share of the points when they are indistinguishable. Independent of any embedding."""
-    d = torch.cdist(features, features)
-    d.fill_diagonal_(float("inf"))
-    nn = d.argmin(1).numpy()
+    nn = _nearest(features, np.ones(len(groups), dtype=bool))
     is_source = np.isin(groups, SOURCE_BUFFERS)
     target = ~is_source
     return float(is_source[nn][target].mean()) if target.any() else float("nan")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 __all__ = ["PER_EPOCH_KEYS", "RESULT_KINDS", "result_name", "find_result", "load_results", "all_results",
            "summarize_run", "check_same_as", "runs_table", "study_table", "status_table", "study_figure",
-           "curves_figure", "regenerate"]
+           "curves_figure", "regenerate", "attach_analysis", "alignment_table"]
 
 #: what a result JSON keeps of each epoch (the run's metrics.json keeps everything)
 PER_EPOCH_KEYS = (
@@ -117,6 +117,8 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
     if clash:
         raise ValueError(f"{out} holds another run's result ({clash}); it is left as it is: give this run its own "
                          "--tag, or move that file away first")
+    if "analysis" in previous:  # recipes/analyze.py's numbers of a checkpoint of this run, with its epoch
+        summary["analysis"] = previous["analysis"]
     if stopped is not None:
         summary["stop_reason"], summary["stopped_for_failure"] = stopped, bool(failure and stopped)
     elif summary["complete"]:
@@ -144,6 +146,29 @@ def _another_run(previous: dict, summary: dict) -> str:
     if old != new[:len(old)]:
         return "its evaluation returns are not this run's"
     return ""
+
+
+def attach_analysis(result: Path, analysis: dict, *, scenario: str, method: str, seed: int,
+                    eval_returns: list) -> dict:
+    """Stores ``analysis`` (:mod:`recipes/analyze.py`'s numbers of a checkpoint) under the key
+    ``"analysis"`` of the result JSON ``result``, after checking that the result is of the same
+    run: its scenario, method and seed, and evaluation returns of which the checkpoint's are a
+    beginning (or the other way round, for a result summarized before the checkpoint). Raises
+    ``ValueError`` and leaves the file as it is otherwise."""
+    path = Path(result)
+    stored = json.loads(path.read_text())
+    mine = {"scenario": scenario, "method": method, "seed": seed}
+    theirs = {k: stored.get(k) for k in mine}
+    if stored.get("same_as"):  # a view copy reported as a paper scenario's
+        theirs["scenario"] = scenario if stored["same_as"].get("run_scenario") == scenario else theirs["scenario"]
+    if mine != theirs:
+        raise ValueError(f"{path} is the result of {theirs}, not of the analysed run {mine}; it is left as it is")
+    old = stored.get("eval_returns", [])
+    if any(abs(a - b) > 1e-4 + 1e-5 * abs(a) for a, b in zip(old, eval_returns)):  # float32 in checkpoints
+        raise ValueError(f"{path}: its evaluation returns are not the analysed checkpoint's; it is left as it is")
+    stored["analysis"] = analysis
+    path.write_text(json.dumps(stored, indent=2))
+    return stored
 
 
 def check_same_as(m: dict, scenario: str, scenario_dir: Path, base_dir: Path, steps: int = SAME_AS_STEPS) -> dict:
@@ -299,6 +324,40 @@ def status_table(results: list[tuple[str, dict]], method: str = "diffil") -> str
         lines.append(f"| {scenario_title(scenario)} | {'—' if target is None else f'{target:.2f}'} | {len(counted)} "
                      f"| {'—' if mean is None else f'{mean:.2f}'} | {verdict} "
                      f"| {f'{max(others):.2f} ({len(others)})' if others else '—'} |")
+    return "\n".join(lines) + "\n"
+
+
+def alignment_table(results: list[tuple[str, dict]]) -> str:
+    """What the analysis figures of each result's checkpoint show, as numbers (its ``"analysis"``,
+    :func:`attach_analysis`): per-frame and sequence features' nearest neighbours (all points:
+    the share of target points whose nearest is a source point; among the source's points only:
+    TL onto SE, TR onto SR), and the learned reward against the true one on a TL and a TR episode."""
+    def pct(v):
+        return "–" if v is None else f"{100 * v:.0f} %"
+
+    lines = ["| run | epoch | features | target → source NN | TL → SE (among source) | TR → SR (among source) "
+             "| TL episode: true return / learned sum / corr. | TR episode: true / learned / corr. | figures |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, r in results:
+        a = r.get("analysis")
+        if not a:
+            raise ValueError(f"{name} has no analysis: run recipes/analyze.py <run_dir> --result <its JSON> first")
+        reward = a.get("reward", {})
+
+        def ep(key, reward=reward):
+            e = reward.get(key)
+            return "–" if not e else f"{e['true_return']:.1f} / {e['learned_return']:.1f} / " + \
+                ("–" if e["reward_true_reward_corr"] is None else f"{e['reward_true_reward_corr']:.2f}")
+
+        for kind in ("frame", "sequence"):
+            t = a.get("tsne", {}).get(kind)
+            if not t:
+                continue
+            src = t.get("nearest_source_buffer_shares", {})
+            lines.append(f"| {name} | {a['epoch']} | {kind} | {pct(t['cross_domain_nn_rate'])} "
+                         f"| {pct(src.get('target_learner', {}).get('source_expert'))} "
+                         f"| {pct(src.get('target_random', {}).get('source_random'))} | {ep('TL')} | {ep('TR')} "
+                         f"| `{a.get('figures', '–')}` |")
     return "\n".join(lines) + "\n"
 
 

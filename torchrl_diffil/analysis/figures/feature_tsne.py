@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from ..common import BUFFER_COLORS, BUFFER_LABELS
-from ..features import cross_domain_nn_rate, encode_sequences
+from ..features import SOURCE_BUFFERS, cross_domain_nn_rate, encode_sequences, nearest_buffer_shares
 from ..plotting import figure_factory
 from ..runs import RunAnalysis, learner_rows
 from ..tsne import require_sklearn, tsne
@@ -33,7 +33,10 @@ def plot_tsne(run: RunAnalysis, out: str | Path, *, n_per_buffer: int = 400, per
     Returns a summary: the rows drawn, each embedding's KL divergence and the share of target
     points whose nearest neighbour in feature space is a source point
     (:func:`~torchrl_diffil.analysis.features.cross_domain_nn_rate`, computed on the features,
-    not on the embedding).
+    not on the embedding), and per buffer pair the share of each buffer's points whose nearest
+    neighbour is in each buffer, among all points and among the source's only
+    (:func:`~torchrl_diffil.analysis.features.nearest_buffer_shares`): the paper's one-to-one
+    mapping puts TL frames beside SE frames and TR frames beside SR frames.
     """
     require_sklearn()  # before any encoding: a missing extra fails at once
     plt = figure_factory()
@@ -59,7 +62,9 @@ def plot_tsne(run: RunAnalysis, out: str | Path, *, n_per_buffer: int = 400, per
         res = tsne(feats[kind], perplexity=perplexity, n_iter=n_iter, seed=seed)
         emb = res.embedding.numpy()
         mix = cross_domain_nn_rate(feats[kind], groups)
-        summary[kind] = {"kl_divergence": res.kl_divergence, "cross_domain_nn_rate": mix}
+        summary[kind] = {"kl_divergence": res.kl_divergence, "cross_domain_nn_rate": mix,
+                         "nearest_buffer_shares": nearest_buffer_shares(feats[kind], groups),
+                         "nearest_source_buffer_shares": nearest_buffer_shares(feats[kind], groups, SOURCE_BUFFERS)}
         for name, label in BUFFER_LABELS.items():
             m = groups == name
             ax.scatter(emb[m, 0], emb[m, 1], s=7, alpha=0.65, color=BUFFER_COLORS[name], label=label,
