@@ -326,6 +326,20 @@ def test_recalibrated_reward_batchnorm_reads_like_training_mode(tmp_path, data_d
     assert not torch.equal(bn.running_var, torch.ones_like(bn.running_var))
 
 
+
+def test_a_negative_reward_form_relabels_b_tl_with_log_of_the_label_product(tmp_path, data_dir):
+    """``diffil.reward_form=negative``: the learner's reward, its bounds and the relabelled
+    ``B^TL`` rewards are ``log(F_s*F_f + eps)`` (<= 0), and the epoch's health line is written."""
+    import math
+
+    run = _tiny_trainer(tmp_path, data_dir, "negative", diffil={"reward_form": "negative"})
+    assert run.learner.reward.form == "negative" and run.learner.reward_range == (math.log(1e-12), 0.0)
+    train(run)
+    from torchrl_diffil.data.buffer import relabel_frame_buffer
+
+    rewards = relabel_frame_buffer(run.buffers["target_learner"], run.learner.reward)
+    assert (rewards <= 0).all() and (rewards < 0).any() and "health/verdict" in run.history[0]
+
 def test_a_frozen_diffil_keeps_its_models_and_reward_while_sac_goes_on(tmp_path, data_dir):
     """``diffil.freeze_after_epochs=1``: from epoch 2 (here across a resume) no model step runs
     and the label nets' BatchNorm statistics stay (every tensor of the models is unchanged, so

@@ -108,6 +108,7 @@ BAD_CONFIGS = [
     (["logger=tensorboardx"], "valid: csv, wandb, none"),
     (["diffil.reward_batchnorm=batch"], "config key 'diffil.reward_batchnorm' = 'batch': valid: running, recalibrated"),
     (["diffil.critic_rows=expert"], "valid: domains, random"),
+    (["diffil.reward_form=log"], "config key 'diffil.reward_form' = 'log': valid: positive, negative, mixed"),
     (["budget.health_expert_steps=-1"], "budget.health_expert_steps"),
     (["sac.alpha_init=0"], "config key 'sac.alpha_init' = 0.0: must be > 0"),
     (["budget.eval_episode_steps=-1"], "budget.eval_episode_steps"),

@@ -72,6 +72,32 @@ def test_reward_options(models):
     torch.testing.assert_close(DIFFILReward.from_loss(loss).compute_reward(seq), seq_only)
 
 
+
+def test_reward_forms_of_the_label_product(models):
+    """``diffil.reward_form``: the same label product p under each form, in the transform and
+    the bulk relabelling alike; the bounds the saturation flags use follow the form."""
+    import math
+
+    from torchrl_diffil.modules.reward import reward_form_range, reward_from_probability
+
+    p = torch.tensor([0.0, 0.25, 1.0])
+    assert reward_from_probability(p, "negative", 1e-12)[1].item() == pytest.approx(math.log(0.25))
+    assert reward_from_probability(p, "mixed", 1e-12)[1].item() == pytest.approx(math.log(1 / 3))
+    assert reward_from_probability(p, "positive", 1e-12)[1].item() == pytest.approx(-math.log(0.75))
+    assert reward_from_probability(p, "negative", 1e-12)[0].item() == pytest.approx(math.log(1e-12))
+    seq = _pixels(5, 4, 3, SIZE, SIZE)
+    positive = DIFFILReward(models).compute_reward(seq)
+    negative = DIFFILReward(models, form="negative")
+    product = -torch.expm1(-positive.double())  # p = 1 - exp(-R) of Eq. A.6 (eps aside)
+    torch.testing.assert_close(negative.compute_reward(seq).double(), torch.log(product + 1e-12), rtol=1e-4, atol=1e-5)
+    frames, seq_index = _episodes_stored_once([3, 6])
+    torch.testing.assert_close(negative.rewards_from_features(negative.encode_frames(frames), seq_index),
+                               negative.compute_reward(frames[seq_index]))
+    assert DIFFILReward(models).reward_range == reward_form_range("positive", 1e-12) == (0.0, -math.log(1e-12))
+    assert negative.reward_range == (math.log(1e-12), 0.0)
+    with pytest.raises(ValueError, match="form"):
+        DIFFILReward(models, form="log")
+
 def test_reward_uses_eval_mode_and_restores_it(models):
     seq = _pixels(6, 4, 3, SIZE, SIZE)
     transform = DIFFILReward(models)

@@ -4,7 +4,6 @@ protocol of the comparison methods' losses, and the GAIL discriminator reward th
 D3IL both take from their code."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -12,6 +11,8 @@ import torch
 from tensordict.utils import NestedKey, unravel_key
 from torch import nn
 from torchrl.objectives.common import LossModule
+
+from ..modules.reward import reward_form_range, reward_from_probability
 
 __all__ = ["BUFFER_NAMES", "KeyedLoss", "BufferBatchLoss", "GAIL_REWARD_FORMS", "gail_reward", "gail_reward_range",
            "RewardSource"]
@@ -47,31 +48,22 @@ GAIL_REWARD_FORMS = ("mixed", "positive", "negative")
 
 
 def gail_reward(logit: torch.Tensor, form: str = "mixed", eps: float = 1e-7) -> torch.Tensor:
-    """The imitation reward from a discriminator's logit, ``D = sigmoid(logit)`` (computed in fp32).
+    """The imitation reward from a discriminator's logit, ``D = sigmoid(logit)`` (computed in fp32):
+    :func:`~torchrl_diffil.modules.reward.reward_from_probability` of ``D``.
 
     ``mixed``: ``log(D + eps) - log(1 - D + eps)``; ``positive``: ``-log(1 - D + eps)``;
     ``negative``: ``log(D + eps)``. ``eps`` is the stability constant (``1e-7`` in both codes).
     Sources: DeGAIL ``gail_models.py`` ``VisualDiscriminator.get_reward`` (``d_stability_constant``),
     D3IL ``D3ILModelwithPolicy.get_reward`` (``_epsilon``).
     """
-    if form not in GAIL_REWARD_FORMS:
-        raise ValueError(f"reward form must be one of {GAIL_REWARD_FORMS}, got {form!r}.")
-    d = torch.sigmoid(logit.float())
-    if form == "positive":
-        return -torch.log(1 - d + eps)
-    if form == "negative":
-        return torch.log(d + eps)
-    return torch.log(d + eps) - torch.log(1 - d + eps)
+    return reward_from_probability(torch.sigmoid(logit.float()), form, eps)
 
 
 def gail_reward_range(form: str, eps: float = 1e-7) -> tuple[float, float]:
     """The bounds of :func:`gail_reward` over ``D`` in ``[0, 1]``, to within ``eps``: ``mixed``
     ``(ln eps, -ln eps)``, ``positive`` ``(0, -ln eps)``, ``negative`` ``(ln eps, 0)`` (what the
     health flags call a saturated reward is measured against them)."""
-    if form not in GAIL_REWARD_FORMS:
-        raise ValueError(f"reward form must be one of {GAIL_REWARD_FORMS}, got {form!r}.")
-    top = -math.log(eps)
-    return {"mixed": (-top, top), "positive": (0.0, top), "negative": (-top, 0.0)}[form]
+    return reward_form_range(form, eps)
 
 
 class KeyedLoss(LossModule):

@@ -29,7 +29,7 @@ from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 
 from ..modules.networks import concat_sequence_features, DIFFILModels, Encoder, LabelNet
-from ..modules.reward import diffil_reward
+from ..modules.reward import REWARD_FORMS, diffil_reward, reward_form_range
 from ..objectives.common import RewardSource
 
 __all__ = ["SequenceReward", "StackedSequenceReward", "DIFFILReward", "relabel_rewards_from_features"]
@@ -58,12 +58,13 @@ def _labels_to_reward(
     seq_features: torch.Tensor,
     frame_features: torch.Tensor | None,
     eps: float,
+    form: str = "positive",
 ) -> torch.Tensor:
     """Eq. (A.6) from features: the single path shared by the transform and the relabelling."""
     with _inference(label_seq, label_frame):
         seq_logit = label_seq(seq_features)
         frame_logit = label_frame(frame_features) if label_frame is not None else None
-        return diffil_reward(seq_logit, frame_logit, eps=eps)
+        return diffil_reward(seq_logit, frame_logit, eps=eps, form=form)
 
 
 def relabel_rewards_from_features(
@@ -74,6 +75,7 @@ def relabel_rewards_from_features(
     *,
     frame_index: torch.Tensor | None = None,
     eps: float = 1e-12,
+    form: str = "positive",
 ) -> torch.Tensor:
     """DIFF-IL rewards (Eq. A.6) of ``N`` transitions from per-frame features stored once.
 
@@ -92,6 +94,8 @@ def relabel_rewards_from_features(
             Defaults to ``seq_index[:, -1]`` (``z_t+1``); pass the index of ``o_t`` for the
             appendix's ``F_f(z_t)``.
         eps (float, optional): ``1e-12``.
+        form (str, optional): the reward form of the label product
+            (:func:`~torchrl_diffil.modules.reward.diffil_reward`); ``"positive"`` is Eq. A.6.
 
     Returns:
         rewards ``[N, 1]``, computed under ``no_grad`` with the label nets in eval mode.
@@ -102,7 +106,7 @@ def relabel_rewards_from_features(
     frame_features_used = None
     if label_frame is not None:
         frame_features_used = frame_features[seq_index[:, -1] if frame_index is None else frame_index]
-    return _labels_to_reward(label_seq, label_frame, seq_features, frame_features_used, eps)
+    return _labels_to_reward(label_seq, label_frame, seq_features, frame_features_used, eps, form)
 
 
 class SequenceReward(Transform):
@@ -337,6 +341,9 @@ class DIFFILReward(SequenceReward):
         use_frame_label (bool, optional): ``False`` uses the sequence label only
             ('W/O F_label,f', 'Seq. Mapping Only'). Defaults to ``True``.
         eps (float, optional): Defaults to ``1e-12``.
+        form (str, optional): the reward form of the label product, one of
+            :data:`~torchrl_diffil.modules.reward.REWARD_FORMS`; ``"positive"`` (default) is
+            Eq. A.6, ``"negative"`` is ``log(F_s·F_f + eps)`` (``diffil.reward_form``).
 
     Examples:
         >>> import torch
@@ -364,7 +371,10 @@ class DIFFILReward(SequenceReward):
         frame_key: NestedKey = "pixels",
         use_frame_label: bool = True,
         eps: float = 1e-12,
+        form: str = "positive",
     ) -> None:
+        if form not in REWARD_FORMS:
+            raise ValueError(f"form must be one of {REWARD_FORMS}, got {form!r}.")
         if isinstance(encoder, DIFFILModels):
             if label_seq is not None or label_frame is not None:
                 raise ValueError("Pass either a DIFFILModels or the encoder and label nets, not both.")
@@ -382,6 +392,12 @@ class DIFFILReward(SequenceReward):
         self.frame_key = frame_key
         self.use_frame_label = use_frame_label
         self.eps = eps
+        self.form = form
+
+    @property
+    def reward_range(self) -> tuple[float, float]:
+        """The reward's bounds (:func:`~torchrl_diffil.modules.reward.reward_form_range`)."""
+        return reward_form_range(self.form, self.eps)
 
     @classmethod
     def from_loss(cls, loss, **kwargs) -> DIFFILReward:
@@ -418,6 +434,7 @@ class DIFFILReward(SequenceReward):
             self.label_frame,
             frame_index=frame_index,
             eps=self.eps,
+            form=self.form,
         )
 
     def compute_reward(self, pixels_seq: torch.Tensor, pixels: torch.Tensor | None = None) -> torch.Tensor:
@@ -437,7 +454,7 @@ class DIFFILReward(SequenceReward):
                 else:
                     frame_features = self.encoder(pixels)
         return _labels_to_reward(
-            self.label_seq, self.label_frame, concat_sequence_features(per_frame), frame_features, self.eps
+            self.label_seq, self.label_frame, concat_sequence_features(per_frame), frame_features, self.eps, self.form
         )
 
     def _current_frame(self, tensordict: TensorDictBase) -> torch.Tensor | None:

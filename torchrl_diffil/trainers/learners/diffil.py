@@ -13,6 +13,7 @@ from tensordict import TensorDict
 from torch import nn
 
 from ...modules import DIFFILModels, make_diffil_models
+from ...modules.reward import REWARD_FORMS
 from ...objectives import BUFFER_NAMES, DIFFILLoss
 from ...objectives.diffil import CRITIC_ROWS
 from ...transforms import DIFFILReward
@@ -44,6 +45,10 @@ class DIFFILConfig:
     lambda_label_seq_target_random: Optional[float] = None
     #: F_f sees o_{t+1} (main text, "next") or o_t (appendix, "current")
     reward_frame_index: str = "next"
+    #: the reward form of the label product p = F_s*F_f: "positive" -log(1 - p) (Eq. A.6), or
+    #: "negative" log p / "mixed" log p - log(1 - p) (not in the paper: a study lever for rewards
+    #: near 0 on every learner state, docs/stability.md)
+    reward_form: str = "positive"
     #: the label nets' BatchNorm statistics for the reward: recalibrated on the current features
     #: each epoch, or running (torch's EMA, which lagged the features)
     reward_batchnorm: str = "recalibrated"
@@ -75,6 +80,8 @@ class DIFFILConfig:
             fail("lambda_label_seq_target_random", "must be >= 0 or null")
         if self.reward_frame_index not in ("next", "current"):
             fail("reward_frame_index", "valid: next, current")
+        if self.reward_form not in REWARD_FORMS:
+            fail("reward_form", f"valid: {', '.join(REWARD_FORMS)}")
         if self.reward_batchnorm not in ("running", "recalibrated"):
             fail("reward_batchnorm", "valid: running, recalibrated")
         if self.batchnorm_recalibration_batches <= 0:
@@ -104,7 +111,7 @@ def build_models_and_losses(cfg, image_size: int) -> tuple[DIFFILModels, DIFFILL
         lambda_label_seq_target_random=d.lambda_label_seq_target_random, lambda_label_frame=s.lambda_label_frame,
         gp_scaled_by_disc=s.gp_scaled_by_disc, critic_rows=d.critic_rows,
     )
-    return models, loss, DIFFILReward.from_loss(loss, frame_index=d.reward_frame_index)
+    return models, loss, DIFFILReward.from_loss(loss, frame_index=d.reward_frame_index, form=d.reward_form)
 
 
 class DIFFILLearner(ImitationLearner):
@@ -124,7 +131,7 @@ class DIFFILLearner(ImitationLearner):
         super().__init__(self.models.to(device), autocast=autocast)
         self.cfg = cfg
         self.device = device
-        self.reward_range = (0.0, -float(torch.log(torch.tensor(self.reward.eps, dtype=torch.float64))))
+        self.reward_range = self.reward.reward_range
         lr = cfg.scenario.model_lr
         self._opts = {"critic": adam(self.models.critic_parameters(), lr),
                       "generator": adam(self.models.generator_parameters(), lr),
