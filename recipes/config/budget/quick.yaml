@@ -1,8 +1,8 @@
-# The main job's default: a few epochs with small datasets, ~15 minutes on 2 CPU cores
-# including building the datasets. Per-epoch work (model steps, SAC updates, env steps)
-# stays at the scenario's paper settings.
+# The main job's default: a few epochs with small datasets (what they cost and show on the
+# default scenario: docs/learning/runs.md). Per-epoch work (model steps, SAC updates, env
+# steps) stays at the scenario's paper settings.
 name: quick
-epochs: 6
+epochs: 12
 dataset_size: 10000
 tl_buffer_size: 50000
 tl_init_size: 5000
