@@ -152,10 +152,10 @@ def main(argv=None) -> dict:
             "true_return_mean": float(true.mean()) if len(rows) else None,
         }
         if pole and rows:
-            out["groups"][name]["pole_states"] = _pole_states(episodes, rows, pole)
-        if cart is not None and rows:
-            out["groups"][name]["upright_by_cart_position"] = cart_position_bins(
-                *_per_step(episodes, rows), pole[0], cart)
+            steps_of = _per_step(episodes, rows)  # once for both splits
+            out["groups"][name]["pole_states"] = pole_state_bins(*steps_of, *pole)
+            if cart is not None:
+                out["groups"][name]["upright_by_cart_position"] = cart_position_bins(*steps_of, pole[0], cart)
     # the same breakdown on the source expert's own episodes: what the labels learned in its domain
     source_pole = pole_state_indices(run.source)
     if source_pole:
