@@ -94,6 +94,20 @@ def test_stop_reason_is_kept_and_shown(results, tmp_path):
         results.cli("summarize", run, "--tag", "t", "--failure")
 
 
+def test_a_result_says_whether_it_counts_and_its_curve_held(results, tmp_path):
+    """The fixed-budget protocol's numbers are stored in the JSON, and every committed result's
+    agree with a recomputation from its own epochs."""
+    from torchrl_diffil.analysis.learning import all_results, protocol_record
+
+    running = _summarize(results, tmp_path, 3, planned=4)["protocol"]
+    assert not running["counts"] and running["value"] == 20.0  # the last 10 evaluation episodes: 10, 20, 30
+    done = _summarize(results, tmp_path, 4, planned=4)["protocol"]  # last third: the epoch-4 evaluation, 42.0
+    assert done["counts"] and done["complete"] and done["last_third_mean"] == 42.0 and done["holds"] is None
+    for kind in ("runs", "study"):
+        for name, result in all_results(ROOT / "benchmarks" / "results", kind):
+            assert result.get("protocol") == protocol_record(result), name
+
+
 def test_another_runs_result_is_never_overwritten(results, tmp_path):
     """A result JSON under the same name that is not an earlier summary of this run (fewer
     epochs stored, or other returns) is refused and left as it was."""

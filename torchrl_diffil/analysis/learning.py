@@ -15,7 +15,7 @@ from pathlib import Path
 
 __all__ = ["PER_EPOCH_KEYS", "RESULT_KINDS", "result_name", "find_result", "load_results", "all_results",
            "summarize_run", "check_same_as", "runs_table", "study_table", "status_table", "study_figure",
-           "curves_figure", "regenerate", "attach_analysis", "alignment_table"]
+           "curves_figure", "regenerate", "attach_analysis", "alignment_table", "protocol_record"]
 
 #: what a result JSON keeps of each epoch (the run's metrics.json keeps everything)
 PER_EPOCH_KEYS = (
@@ -126,12 +126,22 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
     else:
         summary["stop_reason"] = previous.get("stop_reason")
         summary["stopped_for_failure"] = previous.get("stopped_for_failure", False)
+    summary["protocol"] = protocol_record(summary)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(summary, indent=2))
     if "diffil" in paper:
         refs = {**refs, "paper DIFF-IL": paper["diffil"][0]}
     plot_learning_curve(m, out.with_suffix(".png"), refs)
     return summary
+
+
+def protocol_record(result: dict) -> dict:
+    """The fixed-budget protocol's numbers of a result JSON (docs/learning/protocol.md), stored
+    in it under ``protocol`` so that the JSON says whether the run counts and its curve held."""
+    from .results import _as_metrics
+    from .tables import run_protocol
+
+    return run_protocol(_as_metrics({k: v for k, v in result.items() if k != "protocol"}))
 
 
 def _another_run(previous: dict, summary: dict) -> str:

@@ -258,7 +258,7 @@ def run_protocol(metrics: dict, last: int = 10) -> dict:
     return {"counts": complete or bool(metrics.get("stopped_for_failure")), "complete": complete, "value": value,
             "last_third_mean": mean, "last_third_best": max(third) if third else None,
             "last_third_worst": min(third) if third else None, "last_third_evaluations": len(third),
-            "holds": None if mean is None or value is None or paper is None else abs(mean - value) <= paper[1]}
+            "holds": None if mean is None or value is None or paper is None else bool(abs(mean - value) <= paper[1])}
 
 
 def iqm_with_ci(values, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
