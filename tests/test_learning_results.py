@@ -324,3 +324,30 @@ def test_the_status_counts_whole_budget_runs_on_todays_defaults_only():
     row = next(line for line in status_table([("a", low)]).splitlines() if line.startswith("| Pend-to-CS |"))
     assert "| 1 | 600.00 | missed (1 of 3 seeds) | — |" in row
     assert "| CS-to-Pend | 757.50 | 0 | — | no run counts yet | — |" in status_table([("a", low)])
+
+
+def test_feature_probe_reads_what_the_features_encode_in_each_domain():
+    """benchmarks/feature_probe.py: the reacher's goal and fingertip from its observation, and a
+    probe that tells a quantity encoded the same way in both domains from one encoded differently."""
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("feature_probe_bench", ROOT / "benchmarks" / "feature_probe.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    obs = np.zeros((1, 11), dtype=np.float32)  # 2 joints: cos, sin, goal xy, joint velocities, tip - goal xyz
+    obs[0, 4:6], obs[0, 8:11] = [0.1, 0.2], [0.3, -0.4, 0.0]
+    q = mod.reacher_quantities(obs)
+    assert np.allclose(q["fingertip_xy"], [[0.4, -0.2]]) and np.allclose(q["tip_distance"], [[0.5]])
+    with pytest.raises(ValueError, match="not a reacher observation: 12 dims"):
+        mod.reacher_quantities(np.zeros((1, 12)))
+    rng = np.random.default_rng(0)
+    x = {b: rng.normal(size=(200, 1)) for b in ("source_expert", "source_random", "target_random", "target_learner")}
+    noise = {b: rng.normal(size=(200, 3)) * 0.01 for b in x}
+    same = {b: np.hstack([x[b], -x[b], np.ones_like(x[b])]) + noise[b] for b in x}
+    flipped = {b: same[b] * (-1 if b.startswith("target") else 1) for b in x}  # the target reads it mirrored
+    quantities = {b: {"x": x[b]} for b in x}
+    for kind in ("ridge", "knn"):
+        kept = mod.probe_scores(same, quantities, kind)
+        assert kept["within"]["target_learner"]["x"] > 0.95 and kept["source_to_target"]["x"] > 0.95
+        lost = mod.probe_scores(flipped, quantities, kind)
+        assert lost["within"]["target_learner"]["x"] > 0.95 and lost["source_to_target"]["x"] < 0
