@@ -74,6 +74,14 @@ def test_health_flags_name_each_problem(change, flag):
     assert len(flags) == 1 and flags[0].startswith(flag)
 
 
+def test_label_modes_are_not_compared_once_the_models_are_frozen():
+    """After ``diffil.freeze_after_epochs`` no loss trains in BatchNorm's training mode, so a gap
+    between the modes (the learner's states drifting from the frozen statistics) is no failure."""
+    assert health_flags({**_healthy_row(), "labels/max_mode_gap": 0.3, "diffil/frozen": 1.0}, []) == []
+    assert health_flags({**_healthy_row(), "labels/max_mode_gap": 0.3, "diffil/frozen": 0.0}, [])[0].startswith(
+        "label modes disagree")
+
+
 def test_reward_exploitation_on_known_rewards():
     """The pend-to-cs failure shape (learner rewarded above the target expert, far below it in
     true reward) is a failure; a learner that matches the expert in both is healthy."""

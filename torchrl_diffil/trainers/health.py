@@ -161,7 +161,7 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     Failures (see :data:`FAILURES`): a critic estimate or gradient penalty that is large and
     grew fast ("critic diverging"), most ``B^TL`` rewards at one end of their range ("reward
     saturated ..."), a constant reward, label nets that read differently in the reward's and
-    the losses' BatchNorm mode ("label modes disagree"), a learner rewarded above the target
+    the losses' BatchNorm mode while the losses still train ("label modes disagree"), a learner rewarded above the target
     expert while far below it in true reward (:func:`reward_exploitation`: "reward
     exploited"). Warnings: a gradient penalty far above its target ("critic unconstrained"), a
     reward uncorrelated with the true reward, random target behaviour (``B^TR`` rows) rewarded
@@ -196,7 +196,8 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     if row.get("reward/std") is not None and row["reward/std"] < 1e-6:
         flags.append("reward constant")
     gap = row.get("labels/max_mode_gap")
-    if gap is not None and gap > MODE_GAP_LIMIT:
+    # frozen models (diffil.freeze_after_epochs): no loss reads the training mode any more
+    if gap is not None and gap > MODE_GAP_LIMIT and not row.get("diffil/frozen"):
         flags.append(f"label modes disagree (gap {gap:.2f})")
     learner, expert, progress = (row.get(f"reward/{k}") for k in
                                  ("learner_per_step", "expert_per_step", "true_progress"))
