@@ -75,6 +75,19 @@ def test_a_run_config_stored_before_the_method_sections_reads_as_today():
         config_from_dict({**old, "sac_learning_rate": 1.0})
 
 
+def test_a_stored_run_from_before_the_freeze_default_reads_as_trained_to_the_end():
+    """diffil.freeze_after_epochs became 50 after runs had stored whole diffil sections without it:
+    those ran unfrozen and are reported as such; a section written by hand gets today's default."""
+    from torchrl_diffil.trainers.config import DIFFILConfig, variant_options
+
+    steps = DIFFILConfig().critic_steps_per_generator_step  # a key every stored diffil section has
+    stored = {"method": "diffil", "diffil": {"critic_steps_per_generator_step": steps, "critic_rows": "domains"}}
+    assert config_from_dict(stored).diffil.freeze_after_epochs is None
+    assert variant_options(stored) == {"diffil.freeze_after_epochs": None}
+    by_hand = {"method": "diffil", "diffil": {"critic_rows": "domains"}}
+    assert config_from_dict(by_hand).diffil.freeze_after_epochs == 50 and variant_options(by_hand) == {}
+
+
 def test_a_user_scenario_inherits_its_target_family_and_says_so():
     cfg = validate(config_from_dict({"scenario": {"id": "cheetah-to-cheetah_far", "source": "cheetah",
                                                   "target": "cheetah", "lambda_disc": 0.5}}))

@@ -185,7 +185,9 @@ MOVED_KEYS = {"rl_batch_size": "sac.batch_size", "sac_lr": "sac.lr", "sac_alpha_
 #: ran as: ``{section: (the added key, a key every stored section had, values)}`` (a stored ``d3il``
 #: section without ``schedule`` trained jointly on the shared CNNs; a partial section written by
 #: hand, without the old key, is not a stored one and keeps today's defaults)
-ADDED_KEYS = {"d3il": ("schedule", "reward_target_random_share", {"schedule": "joint", "networks": "shared"})}
+ADDED_KEYS = {"d3il": ("schedule", "reward_target_random_share", {"schedule": "joint", "networks": "shared"}),
+              # stored before diffil.freeze_after_epochs' default became 50: they trained to the end
+              "diffil": ("freeze_after_epochs", "critic_steps_per_generator_step", {"freeze_after_epochs": None})}
 
 
 def migrate_config(d: dict) -> dict:

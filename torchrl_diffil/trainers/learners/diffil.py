@@ -60,10 +60,11 @@ class DIFFILConfig:
     batchnorm_momentum: float = 0.1
     #: every n epochs (and the first) the gradient each loss term sends into the encoder (0: off)
     health_grad_every: int = 5
-    #: not in the paper (a study lever): after this many epochs' model steps the encoder, critics
-    #: and label nets stop training and the reward's BatchNorm statistics stay as they are, so SAC
-    #: goes on with a fixed reward; None: they train to the end (the paper)
-    freeze_after_epochs: Optional[int] = None
+    #: not in the paper: after this many epochs' model steps the encoder, critics and label nets
+    #: stop training and the reward's BatchNorm statistics stay as they are, so SAC goes on with a
+    #: fixed reward (the default: the critics' late swings and the learners' collapses went away on
+    #: pend-to-cs and cs-to-pend, docs/stability.md); None: they train to the end (the paper)
+    freeze_after_epochs: Optional[int] = 50
 
     def check(self) -> None:
         """Raises ``ValueError`` naming the first invalid key (the run config's validation calls it)."""
@@ -211,7 +212,7 @@ class DIFFILLearner(ImitationLearner):
             self.model_steps_done = int(state["diffil_model_steps_done"])
         elif self.cfg.diffil.freeze_after_epochs is not None:
             raise ValueError("this checkpoint predates diffil.freeze_after_epochs (it does not count the model "
-                             "steps run): resume it without the option, or start a new run")
+                             "steps run): resume it with diffil.freeze_after_epochs=null, or start a new run")
 
 
 # ------------------------------------------------------------------------------------------
