@@ -141,7 +141,7 @@ def protocol_record(result: dict) -> dict:
     from .results import _as_metrics
     from .tables import run_protocol
 
-    return run_protocol(_as_metrics({k: v for k, v in result.items() if k != "protocol"}))
+    return run_protocol(_as_metrics(result))
 
 
 def _another_run(previous: dict, summary: dict) -> str:

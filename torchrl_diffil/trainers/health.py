@@ -161,9 +161,9 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     Failures (see :data:`FAILURES`): a critic estimate or gradient penalty that is large and
     grew fast ("critic diverging"), most ``B^TL`` rewards at one end of their range ("reward
     saturated ..."), a constant reward, label nets that read differently in the reward's and
-    the losses' BatchNorm mode while the losses still train ("label modes disagree"), a learner rewarded above the target
-    expert while far below it in true reward (:func:`reward_exploitation`: "reward
-    exploited"). Warnings: a gradient penalty far above its target ("critic unconstrained"), a
+    the losses' BatchNorm mode while the losses still train ("label modes disagree"), a learner
+    rewarded above the target expert while far below it in true reward
+    (:func:`reward_exploitation`: "reward exploited"). Warnings: a gradient penalty far above its target ("critic unconstrained"), a
     reward uncorrelated with the true reward, random target behaviour (``B^TR`` rows) rewarded
     like the target expert's ("reward pays random behaviour"), a learner whose true progress
     fell from at least halfway to the target expert to near random within the last epochs
