@@ -39,6 +39,7 @@ sys.path.insert(0, str(ROOT))  # run from a clone without install
 
 RESULTS = ROOT / "benchmarks" / "results"
 REPORT_DIR = ROOT / "docs" / "learning" / "report"
+SCENARIO_DIR = ROOT / "recipes" / "config" / "scenario"
 COMMAND = ".venv/bin/python recipes/results.py"
 
 
@@ -48,7 +49,9 @@ def summarize(a) -> str:
     from torchrl_diffil.runtime import machine_info, use_recipe_defaults
 
     use_recipe_defaults()  # before the env modules import mujoco
-    from torchrl_diffil.analysis.learning import RESULT_KINDS, check_same_as, result_name, summarize_run
+    from torchrl_diffil.analysis.learning import (RESULT_KINDS, check_same_as, result_name,
+                                                  scenario_file_differences, summarize_run)
+    from torchrl_diffil.envs.scenarios import is_paper_scenario
 
     m = json.loads((Path(a.run_dir) / "metrics.json").read_text())
     cfg = m["config"]
@@ -59,9 +62,15 @@ def summarize(a) -> str:
     same_as = None
     if a.same_as:
         try:
-            same_as = check_same_as(m, a.same_as, ROOT / "recipes" / "config" / "scenario", ROOT)
+            same_as = check_same_as(m, a.same_as, SCENARIO_DIR, ROOT)
         except ValueError as err:
             sys.exit(str(err))
+    if a.kind == "runs" and same_as is None and is_paper_scenario(cfg["scenario"]["id"]):
+        differ = scenario_file_differences(cfg["scenario"], cfg["scenario"]["id"], SCENARIO_DIR)
+        if differ:  # the tables group runs by method options only: such a run would be averaged with the defaults'
+            sys.exit(f"{name}: its scenario hyperparameters differ from {SCENARIO_DIR.relative_to(ROOT)}/"
+                     f"{cfg['scenario']['id']}.yaml (run, file): {differ}; a variant of the scenario is a study "
+                     "result: --kind study")
     out = a.results / a.kind / f"learning_{name}.json"
     if a.failure and a.stopped is None:
         sys.exit("--failure needs --stopped REASON: why the run stopped")

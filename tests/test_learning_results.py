@@ -72,6 +72,18 @@ def test_a_result_has_one_home(results, tmp_path):
         find_result("nope", tmp_path / "results")
 
 
+def test_a_run_off_its_scenario_file_is_refused_among_the_runs(results, tmp_path):
+    """The tables group runs by method options: a run with another scenario hyperparameter than
+    its paper scenario's file would be averaged with the defaults' runs, so it goes to the study."""
+    m = _metrics(3)
+    m["config"]["scenario"].update(lambda_recon=5.0, lambda_disc=50.0)  # pend-to-pend's file: 0.5 and 50
+    run = _write_run(tmp_path, m)
+    with pytest.raises(SystemExit, match=r"differ from recipes/config/scenario/pend-to-pend.yaml.*'lambda_recon': \(5.0, 0.5\)"):
+        results.cli("summarize", run, "--tag", "recon5")
+    assert not (tmp_path / "results" / "runs").exists() or not list((tmp_path / "results" / "runs").iterdir())
+    assert "wrote" in results.cli("summarize", run, "--tag", "recon5", "--kind", "study")
+
+
 def test_stop_reason_is_kept_and_shown(results, tmp_path):
     assert _summarize(results, tmp_path, 3)["stop_reason"] is None
     assert _summarize(results, tmp_path, 4, "target met")["stop_reason"] == "target met"

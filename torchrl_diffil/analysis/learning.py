@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 
 __all__ = ["PER_EPOCH_KEYS", "RESULT_KINDS", "result_name", "find_result", "load_results", "all_results",
-           "summarize_run", "check_same_as", "runs_table", "study_table", "status_table", "study_figure",
+           "summarize_run", "scenario_file_differences", "check_same_as", "runs_table", "study_table", "status_table", "study_figure",
            "curves_figure", "regenerate", "attach_analysis", "alignment_table", "protocol_record"]
 
 #: what a result JSON keeps of each epoch (the run's metrics.json keeps everything)
@@ -181,6 +181,21 @@ def attach_analysis(result: Path, analysis: dict, *, scenario: str, method: str,
     return stored
 
 
+def scenario_file_differences(run_scenario: dict, scenario: str, scenario_dir: Path, *,
+                              recorded_only: bool = True) -> dict:
+    """The hyperparameters of a run's stored scenario section that differ from today's
+    ``scenario_dir/<scenario>.yaml``, ``{key: (run's, file's)}`` (id and envs aside; the paper
+    scenarios' files name no visual shifts). ``recorded_only``: a key the stored section lacks is
+    not compared (it predates the key); otherwise it counts as unset."""
+    import yaml
+
+    unshifted = {"source_shifts": [], "target_shifts": []}
+    ref = {**unshifted, **yaml.safe_load((Path(scenario_dir) / f"{scenario}.yaml").read_text())}
+    keys = [k for k in ref if k not in ("id", "source", "target") and (k in run_scenario or not recorded_only)]
+    return {k: (run_scenario.get(k, unshifted.get(k)), ref[k]) for k in keys
+            if run_scenario.get(k, unshifted.get(k)) != ref[k]}
+
+
 def check_same_as(m: dict, scenario: str, scenario_dir: Path, base_dir: Path, steps: int = SAME_AS_STEPS) -> dict:
     """Whether a run of a view variant (a user scenario whose envs file registers a copy of a
     paper env) may be reported as a run of the paper scenario ``scenario``: its scenario
@@ -189,8 +204,6 @@ def check_same_as(m: dict, scenario: str, scenario_dir: Path, base_dir: Path, st
     (:func:`~torchrl_diffil.envs.same_rendering` over one seeded episode). Returns the record the
     result keeps; raises ``ValueError`` naming the difference otherwise. ``base_dir``: what a
     relative ``envs`` path in the run's config is relative to."""
-    import yaml
-
     from ..envs import changed_registrations, render_revision, same_rendering
     from ..envs.scenarios import is_paper_scenario, scenario_envs
     from ..trainers.run import register_config_envs
@@ -198,11 +211,7 @@ def check_same_as(m: dict, scenario: str, scenario_dir: Path, base_dir: Path, st
     if not is_paper_scenario(scenario):
         raise ValueError(f"--same-as {scenario}: not one of the paper's scenarios")
     run_s = m["config"]["scenario"]
-    # the paper scenarios' files name no visual shifts: a copy must have none either
-    unshifted = {"source_shifts": [], "target_shifts": []}
-    ref = {**unshifted, **yaml.safe_load((Path(scenario_dir) / f"{scenario}.yaml").read_text())}
-    run_values = {k: run_s.get(k, unshifted.get(k)) for k in ref}
-    differ = {k: (run_values[k], v) for k, v in ref.items() if k not in ("id", "source", "target") and run_values[k] != v}
+    differ = scenario_file_differences(run_s, scenario, scenario_dir, recorded_only=False)
     if differ:
         raise ValueError(f"--same-as {scenario}: the run's scenario hyperparameters differ (run, {scenario}): {differ}")
     envs = m["config"].get("envs")
