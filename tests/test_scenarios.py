@@ -42,7 +42,7 @@ def test_library_defaults_are_the_recipes():
     from torchrl_diffil.transforms import DIFFILReward
     from torchrl_diffil.trainers.config import DIFFILConfig, DIFFILRunConfig, SACConfig
 
-    loss, recipe = _defaults(DIFFILLoss.__init__), asdict(DIFFILConfig())
+    loss, recipe = _defaults(DIFFILLoss.__init__), asdict(DIFFILRunConfig().diffil)  # resolved for cs-to-pend
     shared = {k for k in loss if k in SCENARIO_HYPERPARAMETERS}
     assert shared >= {"lambda_disc", "lambda_gen", "lambda_gp", "alpha", "gp_scaled_by_disc"}
     assert {k: loss[k] for k in shared} == {k: FAMILY_DEFAULTS["pendulum"][k] for k in shared}
@@ -86,6 +86,40 @@ def test_a_stored_run_from_before_the_freeze_default_reads_as_trained_to_the_end
     assert variant_options(stored) == {"diffil.freeze_after_epochs": None}
     by_hand = {"method": "diffil", "diffil": {"critic_rows": "domains"}}
     assert config_from_dict(by_hand).diffil.freeze_after_epochs == 50 and variant_options(by_hand) == {}
+
+
+def test_the_btr_label_weight_is_the_scenarios_setting_unless_given():
+    """``diffil.lambda_label_seq_target_random`` left at "scenario" runs 10 on pend-to-cs (its
+    setting, docs/stability.md) and Eq. A.4 (None) elsewhere, composed as the recipe composes; a
+    value on the command line wins; a run stored before the option existed ran Eq. A.4 and is
+    reported apart from today's pend-to-cs runs, one stored with 10 is not."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    from torchrl_diffil.trainers.config import DIFFILConfig, DIFFILRunConfig, variant_options
+    from torchrl_diffil.trainers.run import run_config
+
+    ConfigStore.instance().store(name="diffil_schema", node=DIFFILRunConfig)
+
+    def composed(*overrides):
+        with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+            values = OmegaConf.to_container(compose("diffil", overrides=list(overrides)), resolve=True)
+        return run_config(values).diffil.lambda_label_seq_target_random
+
+    assert composed("scenario=pend-to-cs") == 10.0
+    assert composed("scenario=cs-to-pend") is None and composed("scenario=re2-to-re3") is None
+    assert composed("scenario=pend-to-cs", "diffil.lambda_label_seq_target_random=null") is None
+    assert composed("scenario=cs-to-pend", "diffil.lambda_label_seq_target_random=10") == 10
+    steps = DIFFILConfig().critic_steps_per_generator_step
+    old = {"method": "diffil", "scenario": {"id": "pend-to-cs"}, "diffil": {"critic_steps_per_generator_step": steps}}
+    assert config_from_dict(old).diffil.lambda_label_seq_target_random is None
+    assert variant_options(old) == {"diffil.lambda_label_seq_target_random": None, "diffil.freeze_after_epochs": None}
+    today = {**old, "diffil": {**old["diffil"], "lambda_label_seq_target_random": 10.0, "freeze_after_epochs": 50}}
+    assert variant_options(today) == {}
+    assert variant_options({**today, "scenario": {"id": "cs-to-pend"}}) == {"diffil.lambda_label_seq_target_random": 10.0}
+    with pytest.raises(ConfigError, match="lambda_label_seq_target_random' = 'scenarios': must be >= 0, null"):
+        validate(DIFFILRunConfig(diffil=DIFFILConfig(lambda_label_seq_target_random="scenarios")))
 
 
 def test_a_user_scenario_inherits_its_target_family_and_says_so():

@@ -55,7 +55,7 @@ def run_budget(metrics: dict) -> str:
     name = (config.get("budget") or {}).get("name", "?")
     epochs = metrics.get("epochs_planned", "?")
     earlier = "".join(f"; {e} rendering {r}" for e, r in earlier_renderings(metrics).items())
-    variant = "".join(f"; {k}={v}" for k, v in variant_options(config).items())
+    variant = "".join(f"; {k}={v}" for k, v in variant_options(config, metrics.get("scenario")).items())
     return f"{name}, {epochs} epoch{'' if epochs == 1 else 's'}{earlier}{variant}"
 
 

@@ -168,7 +168,7 @@ def sequence_label_loss(
         label_source (torch.Tensor): matching 0/1 labels (1 for ``B^SE``).
         logit_target (torch.Tensor): ``F_s`` logits of the target batch ``B^TR U B^TL``.
         lambda_source, lambda_target (float): ``lambda^S_label,s`` and ``lambda^T_label,s``.
-        lambda_target_random (float, optional): not in the paper (a study variant,
+        lambda_target_random (float, optional): not in the paper (pend-to-cs's setting,
             docs/stability.md): the weight of the ``B^TR`` rows' term instead of
             ``lambda_target``, those rows being the first ``target_random_rows`` of
             ``logit_target``; ``E_T`` stays the mean over all target rows, so
@@ -301,7 +301,8 @@ class DIFFILLoss(BufferBatchLoss):
         alpha (float): frame/sequence WGAN balance. Defaults to ``0.5``.
         lambda_label_seq_source (float): ``lambda^S_label,s``. Defaults to ``10``.
         lambda_label_seq_target (float): ``lambda^T_label,s``. Defaults to ``1e-3``.
-        lambda_label_seq_target_random (float, optional): not in the paper (a study variant):
+        lambda_label_seq_target_random (float, optional): not in the paper (the recipe sets 10 on
+            pend-to-cs, docs/stability.md):
             the ``B^TR`` rows' weight in the target term of Eq. (A.4) instead of
             ``lambda^T_label,s`` (:func:`sequence_label_loss`); ``B^TR`` is random behaviour by
             construction, so calling it non-expert as firmly as ``B^SR`` keeps the alignment from

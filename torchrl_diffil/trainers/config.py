@@ -17,10 +17,12 @@ from ..envs.scenarios import USER_SCENARIO_PATTERN, is_paper_scenario, scenario_
 from ..transforms.shifts import canonical_shifts
 from ..objectives.methods import METHOD_NAMES, METHODS
 from .learners import D3ILConfig, DeGAILConfig, DIFFILConfig, GWILConfig, TPILConfig
+from .learners.diffil import SCENARIO_SETTING
 
 __all__ = ["ScenarioConfig", "BudgetConfig", "SACConfig", "DIFFILConfig", "DIFFILRunConfig", "ConfigError", "validate",
            "METHOD_NAMES", "config_from_dict", "migrate_config", "MOVED_KEYS",
-           "FAMILY_DEFAULTS", "SCENARIO_HYPERPARAMETERS", "METHOD_OPTIONS", "variant_options", "resolve_bf16"]
+           "FAMILY_DEFAULTS", "SCENARIO_HYPERPARAMETERS", "METHOD_OPTIONS", "variant_options", "resolve_bf16",
+           "DIFFIL_SCENARIO_SETTINGS", "diffil_scenario_default"]
 
 
 class ConfigError(ValueError):
@@ -45,6 +47,20 @@ FAMILY_DEFAULTS: dict[str, dict[str, Any]] = {
                    lambda_label_seq_target=1e-3, lambda_label_frame=10.0, model_lr=1e-3, gp_scaled_by_disc=True),
 }
 FAMILY_REFERENCE = {"pendulum": "cs-to-pend", "mujoco": "cheetah-to-walker"}
+
+#: DIFF-IL options (``diffil.<key>``) whose default differs by scenario, not in the paper: the value
+#: a scenario runs with while the option is left at ``"scenario"``; a scenario not named here runs
+#: the paper's (``None``). Evidence: docs/stability.md (pend-to-cs: ``B^TR`` rows weighted 10 in
+#: Eq. A.4 kept seed 1 learning; the same weight starved the reward of cs-to-pend and re2-to-re3)
+DIFFIL_SCENARIO_SETTINGS: dict[str, dict[str, Any]] = {"pend-to-cs": {"lambda_label_seq_target_random": 10.0}}
+_PER_SCENARIO_KEYS = ("lambda_label_seq_target_random",)
+
+
+def diffil_scenario_default(key: str, scenario_id: str):
+    """What ``diffil.<key>`` left at its default runs as on ``scenario_id``."""
+    if key not in _PER_SCENARIO_KEYS:
+        return getattr(DIFFILConfig(), key)
+    return DIFFIL_SCENARIO_SETTINGS.get(scenario_id, {}).get(key)
 
 
 @dataclass
@@ -164,6 +180,10 @@ class DIFFILRunConfig:
         # must stay unresolved so that a scenario file's target decides the family
         if isinstance(self.scenario, ScenarioConfig):
             self.scenario.resolve()
+            if isinstance(self.diffil, DIFFILConfig):
+                for key in _PER_SCENARIO_KEYS:
+                    if getattr(self.diffil, key) == SCENARIO_SETTING:
+                        setattr(self.diffil, key, diffil_scenario_default(key, self.scenario.id))
 
 
 #: the run-level options that change what a method learns, as ``section.key`` paths: a run with
@@ -182,12 +202,16 @@ MOVED_KEYS = {"rl_batch_size": "sac.batch_size", "sac_lr": "sac.lr", "sac_alpha_
 
 
 #: keys added with a new default to a section older runs stored whole, and the values those runs
-#: ran as: ``{section: (the added key, a key every stored section had, values)}`` (a stored ``d3il``
+#: ran as: ``{section: [(the added key, a key every stored section had, values), ...]}`` (a stored ``d3il``
 #: section without ``schedule`` trained jointly on the shared CNNs; a partial section written by
 #: hand, without the old key, is not a stored one and keeps today's defaults)
-ADDED_KEYS = {"d3il": ("schedule", "reward_target_random_share", {"schedule": "joint", "networks": "shared"}),
-              # stored before diffil.freeze_after_epochs' default became 50: they trained to the end
-              "diffil": ("freeze_after_epochs", "critic_steps_per_generator_step", {"freeze_after_epochs": None})}
+ADDED_KEYS = {"d3il": [("schedule", "reward_target_random_share", {"schedule": "joint", "networks": "shared"})],
+              "diffil": [
+                  # stored before diffil.freeze_after_epochs' default became 50: they trained to the end
+                  ("freeze_after_epochs", "critic_steps_per_generator_step", {"freeze_after_epochs": None}),
+                  # stored before the option existed: Eq. A.4 (today's default is the scenario's setting)
+                  ("lambda_label_seq_target_random", "critic_steps_per_generator_step",
+                   {"lambda_label_seq_target_random": None})]}
 
 
 def migrate_config(d: dict) -> dict:
@@ -199,18 +223,22 @@ def migrate_config(d: dict) -> dict:
         if old in d:
             section, key = new.split(".")
             out.setdefault(section, {}).setdefault(key, d[old])
-    for section, (added, stored, values) in ADDED_KEYS.items():
+    for section, entries in ADDED_KEYS.items():
         sec = out.get(section)
-        if isinstance(sec, dict) and stored in sec and added not in sec:
-            sec.update(values)
+        for added, stored, values in entries:
+            if isinstance(sec, dict) and stored in sec and added not in sec:
+                sec.update(values)
     return out
 
 
-def variant_options(config: dict) -> dict:
+def variant_options(config: dict, scenario_id: str | None = None) -> dict:
     """Of a run's stored config (``metrics.json["config"]``, either shape), the
     :data:`METHOD_OPTIONS` whose value is not today's default, ``{"section.key": value}``; an
     option the config lacks predates it and ran as its default. A learner's section counts only
-    for the runs of methods it trains (``diffil`` for DIFF-IL and its ablations; ``sac`` for all)."""
+    for the runs of methods it trains (``diffil`` for DIFF-IL and its ablations; ``sac`` for all).
+    ``scenario_id``: the scenario the run is reported as, whose per-scenario defaults apply
+    (:data:`DIFFIL_SCENARIO_SETTINGS`; a view copy reported as a paper scenario's run takes that
+    one's); default: the config's own."""
     config, default = migrate_config(config), DIFFILRunConfig()
     out = {}
     for path in METHOD_OPTIONS:
@@ -218,7 +246,10 @@ def variant_options(config: dict) -> dict:
         method = METHODS.get(config.get("method", "diffil"))
         if section != "sac" and (method.learner if method else config.get("method")) != section:
             continue  # another learner's section (the DIFF-IL ablations read diffil's)
-        if key in config.get(section, {}) and config[section][key] != getattr(getattr(default, section), key):
+        scenario = scenario_id or (config.get("scenario") or {}).get("id")
+        today = (diffil_scenario_default(key, scenario) if section == "diffil"
+                 else getattr(getattr(default, section), key))
+        if key in config.get(section, {}) and config[section][key] != today:
             out[path] = config[section][key]
     return out
 

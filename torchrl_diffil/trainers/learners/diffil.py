@@ -6,7 +6,7 @@ import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Optional
+from typing import Any, Optional
 
 import torch
 from tensordict import TensorDict
@@ -20,8 +20,11 @@ from ...transforms import DIFFILReward
 from ..common import adam
 from .base import ImitationLearner, LossCheck, step_optimizers
 
-__all__ = ["DIFFILConfig", "DIFFILLearner", "build_models_and_losses", "label_means_by_mode", "feature_scale",
+__all__ = ["SCENARIO_SETTING", "DIFFILConfig", "DIFFILLearner", "build_models_and_losses", "label_means_by_mode", "feature_scale",
            "encoder_gradient_norms"]
+
+#: an option left to the scenario: the run config replaces it by the scenario's value
+SCENARIO_SETTING = "scenario"
 
 
 @dataclass
@@ -40,9 +43,10 @@ class DIFFILConfig:
     #: rows the WGAN critics compare: domains (B^SE+B^SR vs B^TR+B^TL, paper §4.1) or random
     #: (B^SR vs B^TR only; a study variant)
     critic_rows: str = "domains"
-    #: B^TR rows' weight in Eq. A.4's target term; None: the paper's lambda^T for every target row
-    #: (0.01 is the authors' code's B^TR:B^TL ratio of 10, a study variant)
-    lambda_label_seq_target_random: Optional[float] = None
+    #: B^TR rows' weight in Eq. A.4's target term; None: the paper's lambda^T for every target row;
+    #: "scenario" (default): the scenario's setting (trainers.config.DIFFIL_SCENARIO_SETTINGS: 10 on
+    #: pend-to-cs, where it kept seed 1 learning; elsewhere None, docs/stability.md)
+    lambda_label_seq_target_random: Any = SCENARIO_SETTING
     #: F_f sees o_{t+1} (main text, "next") or o_t (appendix, "current")
     reward_frame_index: str = "next"
     #: the reward form of the label product p = F_s*F_f: "positive" -log(1 - p) (Eq. A.6), or
@@ -77,8 +81,10 @@ class DIFFILConfig:
             fail("reconstruction_scale", "must be > 0")
         if self.critic_rows not in CRITIC_ROWS:
             fail("critic_rows", f"valid: {', '.join(CRITIC_ROWS)}")
-        if self.lambda_label_seq_target_random is not None and not self.lambda_label_seq_target_random >= 0:
-            fail("lambda_label_seq_target_random", "must be >= 0 or null")
+        v = self.lambda_label_seq_target_random
+        if v is not None and v != SCENARIO_SETTING and not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                            and v >= 0):
+            fail("lambda_label_seq_target_random", f"must be >= 0, null (Eq. A.4) or {SCENARIO_SETTING!r}")
         if self.reward_frame_index not in ("next", "current"):
             fail("reward_frame_index", "valid: next, current")
         if self.reward_form not in REWARD_FORMS:
