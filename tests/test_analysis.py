@@ -170,7 +170,12 @@ def test_report_table_matches_hand_computation(tmp_path):
     table = (out / "table.md").read_text()
     rows = {line.split("|")[1].strip(): line for line in table.splitlines()[2:]}
     assert set(rows) == {"CS-to-Pend", "Walker-to-Cheetah †"}
-    assert f"**{m_cs:.2f} ± {s_cs:.2f}** (n=3)" in rows["CS-to-Pend"]
+    assert f"**{m_cs:.2f} ± {s_cs:.2f}** (n=3); IQM " in rows["CS-to-Pend"]  # 3 runs: the IQM too
+    from torchrl_diffil.analysis.tables import iqm_with_ci
+
+    q, lo, hi = iqm_with_ci([statistics.fmean(r[-10:]) for r in cs.values()])
+    assert f"IQM {q:.2f} [{lo:.2f}, {hi:.2f}]" in rows["CS-to-Pend"] and lo <= q <= hi
+    assert "(n=2); IQM" not in rows["Walker-to-Cheetah †"]
     assert "803.50 ± 46.00" in rows["CS-to-Pend"] and "646.81 ± 127.35" in rows["CS-to-Pend"]  # paper
     assert f"**{statistics.fmean(abl[-10:]):.2f} ± 0.00** (n=1*)" in rows["CS-to-Pend"]  # incomplete run
     assert f"**{m_wc:.2f} ± {s_wc:.2f}** (n=2)" in rows["Walker-to-Cheetah †"]

@@ -81,6 +81,16 @@ def _method_order(methods) -> list[str]:
     return [m for m in OUR_METHODS if m in methods] + sorted(methods - set(OUR_METHODS))
 
 
+def _cell(c: CellSummary) -> str:
+    """``**mean ± std** (n=k)``, ``*`` when a run stopped early; from :data:`IQM_FROM_RUNS` runs on
+    also the IQM with its stratified-bootstrap 95 % interval (:func:`iqm_with_ci`)."""
+    text = f"**{_fmt(c.mean, c.std)}** (n={c.n}{'*' if c.incomplete else ''})"
+    if c.n >= IQM_FROM_RUNS:
+        q, lo, hi = iqm_with_ci(c.values)
+        text += f"; IQM {q:.2f} [{lo:.2f}, {hi:.2f}]"
+    return text
+
+
 def markdown_table(cells: dict, baselines: bool = True) -> str:
     """Table 1 layout: a row per scenario and budget, for each method we ran ``ours`` then
     ``paper`` columns (in registry order: DIFF-IL, its ablations, the comparison methods, the
@@ -105,8 +115,7 @@ def markdown_table(cells: dict, baselines: bool = True) -> str:
                     row.append(_fmt(*p) if p else "—")
                 else:
                     c = cells.get((s, m, budget))
-                    row.append("—" if c is None else
-                               f"**{_fmt(c.mean, c.std)}** (n={c.n}{'*' if c.incomplete else ''})")
+                    row.append("—" if c is None else _cell(c))
             lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
