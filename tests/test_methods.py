@@ -138,7 +138,9 @@ def test_the_recipe_loop_reproduces_the_pinned_fixed_seed_run(tmp_path, data_dir
     in ``tests/data/tiny_run_metrics.json``, with the commit and CPU that made them), to float
     rounding: moving the loop changed no draw of any random stream and no computation."""
     pinned = json.loads((ROOT / "tests" / "data" / "tiny_run_metrics.json").read_text())
-    metrics = train(build(tiny_config(tmp_path / "run", data_dir, budget={"epochs": 2})))
+    # the pin predates pend-to-cs's own B^TR label weight: it ran Eq. A.4
+    metrics = train(build(tiny_config(tmp_path / "run", data_dir, budget={"epochs": 2},
+                                      diffil={"lambda_label_seq_target_random": None})))
     assert metrics["eval_returns"] == pytest.approx(pinned["eval_returns"], rel=1e-3, abs=1e-3)
     for got, ref in zip(metrics["history"], pinned["history"], strict=True):
         for key, value in ref.items():
