@@ -40,7 +40,7 @@ def test_library_defaults_are_the_recipes():
     from torchrl_diffil.modules.sac import make_sac_loss
     from torchrl_diffil.objectives import DIFFILLoss
     from torchrl_diffil.transforms import DIFFILReward
-    from torchrl_diffil.trainers.config import DIFFILConfig, DIFFILRunConfig, SACConfig
+    from torchrl_diffil.trainers.config import DIFFILRunConfig, SACConfig
 
     loss, recipe = _defaults(DIFFILLoss.__init__), asdict(DIFFILRunConfig().diffil)  # resolved for cs-to-pend
     shared = {k for k in loss if k in SCENARIO_HYPERPARAMETERS}
