@@ -11,6 +11,7 @@ draw tables and figures from such JSONs.
         --kind study --stopped "screen: 40 epochs"
     # tables and figures of committed results, by name
     python recipes/results.py table pend-to-cs_s1 cs-to-pend_trackcam
+    python recipes/results.py table --all-runs    # every result in runs/ (docs/learning/runs.md)
     python recipes/results.py study --upto 20 pend-to-cs_trackcam_s1 pend-to-cs_freeze15_s1
     python recipes/results.py curves --scenario pend-to-cs pend-to-cs_d3il_view_stable pend-to-cs_trackcam_s1
     python recipes/results.py report cs-to-pend_trackcam pend-to-cs_tpil     # Table 1's view, docs/learning/report
@@ -91,8 +92,14 @@ def _results(a):
 
 
 def table(a) -> str:
-    from torchrl_diffil.analysis.learning import runs_table
+    from torchrl_diffil.analysis.learning import all_results, runs_table
+    from torchrl_diffil.envs import ALL_SCENARIOS
 
+    if a.all_runs == bool(a.names):
+        sys.exit("table: name results, or --all-runs for every result in runs/")
+    if a.all_runs:  # Table 1's scenario order, then by name
+        order = {s: i for i, s in enumerate(ALL_SCENARIOS)}
+        return runs_table(sorted(all_results(a.results), key=lambda r: (order.get(r[1]["scenario"], len(order)), r[0])))
     return runs_table(_results(a))
 
 
@@ -180,7 +187,9 @@ def parser() -> argparse.ArgumentParser:
                              ("report", report, "Table 1's view, into docs/learning/report"),
                              ("alignment", alignment, "the numbers of the results' analysis figures (recipes/analyze.py)")):
         s = sub.add_parser(name, help=what)
-        s.add_argument("names", nargs="+")
+        s.add_argument("names", nargs="*" if name == "table" else "+")
+        if name == "table":
+            s.add_argument("--all-runs", action="store_true", help="every result in runs/, in Table 1's order")
         if name == "study":
             s.add_argument("--upto", type=int, default=None, metavar="EPOCH", help="every run as it stood at this epoch")
         s.set_defaults(func=func)

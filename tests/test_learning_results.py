@@ -84,6 +84,17 @@ def test_a_run_off_its_scenario_file_is_refused_among_the_runs(results, tmp_path
     assert "wrote" in results.cli("summarize", run, "--tag", "recon5", "--kind", "study")
 
 
+def test_the_runs_table_can_list_every_result_among_the_runs(results, tmp_path):
+    """``table --all-runs`` (docs/learning/runs.md) has a row for every result in runs/ and none
+    from the study, so a new run cannot be left out of the list."""
+    _summarize(results, tmp_path, 3)
+    results.cli("summarize", _write_run(tmp_path, _metrics(4)), "--tag", "u", "--kind", "study")
+    table = results.cli("table", "--all-runs")
+    assert "| pend-to-pend_t |" in table and table.count("\n| ") == 2  # header rule + one run
+    with pytest.raises(SystemExit, match="or --all-runs"):
+        results.cli("table")
+
+
 def test_stop_reason_is_kept_and_shown(results, tmp_path):
     assert _summarize(results, tmp_path, 3)["stop_reason"] is None
     assert _summarize(results, tmp_path, 4, "target met")["stop_reason"] == "target met"
