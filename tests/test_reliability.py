@@ -194,3 +194,33 @@ def test_gymnasium_nan_state_becomes_a_truncation(monkeypatch):
     td = env.rand_step(td)
     assert td["next", "truncated"].item()
     assert torch.isfinite(td["next", "observation"]).all()  # the last finite state is kept
+
+
+def test_a_resume_under_other_settings_than_the_run_records_is_refused_unless_a_fork(tmp_path):
+    """A run stored with the paper's B^TR weight, resumed by a command that leaves the option at
+    today's pend-to-cs default (10), would train its last epochs under a setting its records
+    then claim for the whole run: refused, naming the key and the override that keeps the run
+    as it was; ``fork=true`` continues under the new settings; the same settings resume."""
+    import json
+    from dataclasses import asdict
+
+    import yaml
+
+    from torchrl_diffil.trainers.config import ConfigError
+    from torchrl_diffil.trainers.run import prepare_run_dir
+
+    run = tmp_path / "run"
+    made = tiny_config(run, tmp_path / "data", diffil={"lambda_label_seq_target_random": None})
+    run.mkdir()
+    (run / "checkpoint.pt").write_bytes(b"old run")
+    (run / "metrics.json").write_text(json.dumps({"render_revisions": {"pend": 1, "cs": 2}}))
+    (run / "config.yaml").write_text(yaml.safe_dump(asdict(made), sort_keys=False))
+    stored = (run / "config.yaml").read_text()
+    resumed = tiny_config(run, tmp_path / "data", resume=True)  # pend-to-cs: 10 today
+    with pytest.raises(ConfigError, match=r"diffil.lambda_label_seq_target_random: None then, 10.0 now.*add "
+                                          r"`diffil.lambda_label_seq_target_random=null`.*or fork=true"):
+        prepare_run_dir(resumed)
+    assert (run / "config.yaml").read_text() == stored and (run / "checkpoint.pt").read_bytes() == b"old run"
+    prepare_run_dir(tiny_config(run, tmp_path / "data", resume=True, diffil={"lambda_label_seq_target_random": None}))
+    prepare_run_dir(tiny_config(run, tmp_path / "data", resume=True, fork=True))
+    assert yaml.safe_load((run / "config.yaml").read_text())["diffil"]["lambda_label_seq_target_random"] == 10.0

@@ -97,7 +97,7 @@ def test_the_btr_label_weight_is_the_scenarios_setting_unless_given():
     from hydra.core.config_store import ConfigStore
     from omegaconf import OmegaConf
 
-    from torchrl_diffil.trainers.config import DIFFILConfig, DIFFILRunConfig, variant_options
+    from torchrl_diffil.trainers.config import DIFFILConfig, DIFFILRunConfig, ScenarioConfig, variant_options
     from torchrl_diffil.trainers.run import run_config
 
     ConfigStore.instance().store(name="diffil_schema", node=DIFFILRunConfig)
@@ -110,7 +110,17 @@ def test_the_btr_label_weight_is_the_scenarios_setting_unless_given():
     assert composed("scenario=pend-to-cs") == 10.0
     assert composed("scenario=cs-to-pend") is None and composed("scenario=re2-to-re3") is None
     assert composed("scenario=pend-to-cs", "diffil.lambda_label_seq_target_random=null") is None
-    assert composed("scenario=cs-to-pend", "diffil.lambda_label_seq_target_random=10") == 10
+    given = composed("scenario=cs-to-pend", "diffil.lambda_label_seq_target_random=10")
+    assert given == 10.0 and isinstance(given, float)  # one spelling of the value: stored runs group as one
+    shared = DIFFILConfig()  # resolved into a copy: the section given stays as it was
+    assert DIFFILRunConfig(scenario=ScenarioConfig(id="pend-to-cs", source="pend", target="cs"),
+                           diffil=shared).diffil.lambda_label_seq_target_random == 10.0
+    assert shared.lambda_label_seq_target_random == "scenario"
+    assert DIFFILRunConfig(diffil=shared).diffil.lambda_label_seq_target_random is None  # cs-to-pend
+    unresolved = DIFFILRunConfig()
+    unresolved.diffil.lambda_label_seq_target_random = "scenario"
+    with pytest.raises(ConfigError, match="not resolved for the scenario"):
+        validate(unresolved)
     steps = DIFFILConfig().critic_steps_per_generator_step
     old = {"method": "diffil", "scenario": {"id": "pend-to-cs"}, "diffil": {"critic_steps_per_generator_step": steps}}
     assert config_from_dict(old).diffil.lambda_label_seq_target_random is None

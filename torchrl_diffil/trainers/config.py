@@ -9,7 +9,7 @@ whole and hands explicit arguments to every builder.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Optional
 
 from ..envs import ALL_SCENARIOS, ENV_SPECS
@@ -156,6 +156,9 @@ class DIFFILRunConfig:
     data_dir: str | None = None  # None: $TORCHRL_DIFFIL_DATA or ~/.cache/torchrl_diffil/datasets
     logger: str = "csv"  # csv | wandb (offline works: WANDB_MODE=offline) | none
     resume: bool = False
+    # with resume=true: continue the run under method or scenario settings other than those it
+    # records (a fork of a copied run directory); without it such a resume is refused
+    fork: bool = False
     progress: bool = True
     channels_last: bool = True  # CNN memory format: same numbers, faster on CPU
     # bf16 autocast for the CNNs: true | false | auto (true where the device has native bf16
@@ -180,10 +183,15 @@ class DIFFILRunConfig:
         # must stay unresolved so that a scenario file's target decides the family
         if isinstance(self.scenario, ScenarioConfig):
             self.scenario.resolve()
-            if isinstance(self.diffil, DIFFILConfig):
+            if isinstance(self.diffil, DIFFILConfig):  # a copy: a section shared by two configs stays as given
+                resolved = {}
                 for key in _PER_SCENARIO_KEYS:
-                    if getattr(self.diffil, key) == SCENARIO_SETTING:
-                        setattr(self.diffil, key, diffil_scenario_default(key, self.scenario.id))
+                    value = getattr(self.diffil, key)
+                    if value == SCENARIO_SETTING:
+                        value = diffil_scenario_default(key, self.scenario.id)
+                    # hydra passes `=10` as an int: one spelling, so stored configs group as one setting
+                    resolved[key] = float(value) if isinstance(value, int) and not isinstance(value, bool) else value
+                self.diffil = replace(self.diffil, **resolved)
 
 
 #: the run-level options that change what a method learns, as ``section.key`` paths: a run with
@@ -298,6 +306,10 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
         _fail("scenario", s.id, f"no value for {', '.join(missing)}")
     if cfg.method not in METHOD_NAMES:
         _fail("method", cfg.method, f"unknown method; valid: {', '.join(METHOD_NAMES)}")
+    for key in _PER_SCENARIO_KEYS:  # resolved when the config was built; left over: built some other way
+        if getattr(cfg.diffil, key) == SCENARIO_SETTING:
+            _fail(f"diffil.{key}", SCENARIO_SETTING, "not resolved for the scenario: build the run config with "
+                  "DIFFILRunConfig(scenario=..., diffil=...) or config_from_dict")
     section = getattr(cfg, METHODS[cfg.method].learner, None)  # the method's own keys
     if section is not None and hasattr(section, "check"):
         try:

@@ -20,7 +20,7 @@ from pathlib import Path
 from ..objectives.methods import method_label
 from .config import MOVED_KEYS, ConfigError, DIFFILRunConfig, validate
 
-__all__ = ["prepare_run_dir", "run_summary", "make_logger", "check_writable", "user_error_message", "exit_on_user_error",
+__all__ = ["prepare_run_dir", "resumed_setting_changes", "run_summary", "make_logger", "check_writable", "user_error_message", "exit_on_user_error",
            "run_hydra_main", "register_config_envs", "run_config", "USER_ERROR_EXIT_CODE"]
 
 #: the exit code of a user's mistake (as ``argparse`` uses for bad arguments)
@@ -106,14 +106,41 @@ def check_render_revisions(cfg: DIFFILRunConfig, run_dir: Path, purpose: str = "
             f"in another out_dir (nothing was changed)")
 
 
+def resumed_setting_changes(cfg: DIFFILRunConfig, stored: dict) -> dict:
+    """The settings that decide what a run learns (its method, its scenario's envs and
+    hyperparameters, the method options of
+    :data:`~torchrl_diffil.trainers.config.METHOD_OPTIONS` its method reads) on which ``cfg``
+    differs from the run's stored config (``config.yaml``, read as of today,
+    :func:`~torchrl_diffil.trainers.config.migrate_config`): ``{"section.key": (stored, now)}``.
+    A key the stored config lacks is not compared."""
+    from dataclasses import asdict
+
+    from ..objectives.methods import METHODS
+    from .config import METHOD_OPTIONS, SCENARIO_HYPERPARAMETERS, migrate_config
+
+    stored, now = migrate_config(stored), asdict(cfg)
+    learner = METHODS[cfg.method].learner
+    paths = ["method", *(f"scenario.{k}" for k in ("source", "target", "source_shifts", "target_shifts",
+                                                   *SCENARIO_HYPERPARAMETERS))]
+    paths += [p for p in METHOD_OPTIONS if p.split(".")[0] in ("sac", learner)]
+    changes = {}
+    for path in paths:
+        *section, key = path.split(".")
+        then, current = (stored.get(section[0]) or {}) if section else stored, now[section[0]] if section else now
+        if isinstance(then, dict) and key in then and then[key] != current[key]:
+            changes[path] = (then[key], current[key])
+    return changes
+
+
 def prepare_run_dir(cfg: DIFFILRunConfig) -> Path:
     """Checks a run's config and output directory before any work, then writes its resolved
     ``config.yaml`` there; returns the directory.
 
     Raises :class:`ConfigError` (nothing written, no dataset built) for an invalid config, an
     ``out_dir`` that already holds a run (without ``resume=true``) or cannot be written, a run
-    made under another rendering of its envs (:func:`check_render_revisions`), and
-    ``device=cuda`` without CUDA.
+    made under another rendering of its envs (:func:`check_render_revisions`), a resume under
+    other method or scenario settings than the run's ``config.yaml`` records, without ``fork=true``
+    (:func:`resumed_setting_changes`), and ``device=cuda`` without CUDA.
     """
     validate(cfg)
     run_dir = Path(cfg.out_dir)
@@ -124,6 +151,18 @@ def prepare_run_dir(cfg: DIFFILRunConfig) -> Path:
         )
     if cfg.resume and (run_dir / "checkpoint.pt").exists():
         check_render_revisions(cfg, run_dir)
+        stored = run_dir / "config.yaml"
+        if stored.exists() and not cfg.fork:
+            import yaml
+
+            changes = resumed_setting_changes(cfg, yaml.safe_load(stored.read_text()) or {})
+            if changes:
+                keep = " ".join(f"{k}={'null' if v is None else v}" for k, (v, _) in changes.items())
+                raise ConfigError(
+                    f"{run_dir} was made with other settings than this command's "
+                    f"({', '.join(f'{k}: {a!r} then, {b!r} now' for k, (a, b) in changes.items())}); resuming would "
+                    f"train its remaining epochs under settings its records do not show: add `{keep}` to continue "
+                    f"it as it was, or fork=true to continue a copy under the new ones (nothing was changed)")
     if cfg.device.startswith("cuda"):
         import torch
 

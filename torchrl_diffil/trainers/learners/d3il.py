@@ -329,6 +329,10 @@ class D3ILLearner(ImitationLearner):
                 datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),  # the probe's; never trained on
                                                 size=max(self.cfg.budget.health_expert_steps, _PROBE_ROWS)))
             manifest = pretrained_feature_model(self, self.cfg, datasets)
+        # frozen from here: the feature optimizers never step again, and a run that trained the
+        # model itself must checkpoint as one that found it cached (the cache keeps no optimizer)
+        for name in ("feature_model", "feature_critic"):
+            self._opts[name].state.clear()
         torch.set_num_threads(threads)
         self.feature_steps_done = d.feature_steps
         self.pretrain_wall_s = float(manifest["wall_time_s"])
