@@ -12,11 +12,12 @@ features) — and scored by R² on rows they were not fitted on (0: no better th
   domain-invariantly, which the reward's labels need to rate the target's behaviour as the
   source's.
 
-Quantities, those both domains of the scenario have: for reachers (the observation layout of
+Quantities (``source_to_target``: those both domains of the scenario have): for reachers (the observation layout of
 ``torchrl_diffil.envs.backends.ReacherBackend``) the goal's position (``target_xy``), the
 fingertip's (``fingertip_xy``), the fingertip's offset from the goal (``tip_minus_target``) and
 its distance to the goal (``tip_distance``: minus the true reward); for pole tasks (cartpole and
-pendulum views, ``reward_check.POLE_STATE``) the pole's ``cos θ`` and ``θ̇``.
+pendulum views, ``reward_check.POLE_STATE``) the pole's ``cos θ`` and ``θ̇``, and for a cart task
+the cart's position (``cart_position``, probed within its buffers only: the pendulum has no cart).
 
     .venv/bin/python benchmarks/feature_probe.py runs/learning/re2-to-re3/diffil_ltr10_neg/seed0 --name re2-to-re3_ltr10_neg_e21
 
@@ -31,6 +32,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))  # reward_check's pole and cart indices, also when imported
 
 from torchrl_diffil.runtime import use_recipe_defaults  # noqa: E402
 
@@ -41,11 +43,15 @@ SOURCE, TARGET = ("source_expert", "source_random"), ("target_random", "target_l
 
 def state_quantities(env_id: str, obs) -> dict:
     """The probed quantities of ``env_id``'s observations ``[N, d]``, by name."""
-    from reward_check import pole_state_indices
+    from reward_check import CART_POSITION, _domain, pole_state_indices
 
     pole = pole_state_indices(env_id)
     if pole is not None:
-        return {"pole_cos": obs[:, pole[0]:pole[0] + 1], "pole_velocity": obs[:, pole[1]:pole[1] + 1]}
+        out = {"pole_cos": obs[:, pole[0]:pole[0] + 1], "pole_velocity": obs[:, pole[1]:pole[1] + 1]}
+        cart = CART_POSITION.get(_domain(env_id))
+        if cart is not None:  # a cart task only: probed within its buffers, not from a cartless source
+            out["cart_position"] = obs[:, cart:cart + 1]
+        return out
     return reacher_quantities(obs)
 
 
@@ -65,7 +71,8 @@ def reacher_quantities(obs):
 def probe_scores(features: dict, quantities: dict, kind: str = "ridge", folds: int = 5, seed: int = 0) -> dict:
     """R² of ``kind`` probes (``ridge`` / ``knn``) from ``features[buffer]`` ``[N, D]`` to
     ``quantities[buffer][name]`` ``[N, k]``: per buffer cross-validated (``within``), and fitted
-    on the source buffers, scored on the target ones (``source_to_target``)."""
+    on the source buffers, scored on the target ones (``source_to_target``, for the quantities
+    every buffer has)."""
     import numpy as np
     from sklearn.linear_model import RidgeCV
     from sklearn.model_selection import KFold, cross_val_score
@@ -77,12 +84,12 @@ def probe_scores(features: dict, quantities: dict, kind: str = "ridge", folds: i
         head = RidgeCV(alphas=np.logspace(-3, 3, 13)) if kind == "ridge" else KNeighborsRegressor(10)
         return make_pipeline(StandardScaler(), head)
 
-    names = sorted(next(iter(quantities.values())))
+    names = sorted(set.intersection(*(set(q) for q in quantities.values())))
     out = {"within": {}, "source_to_target": {}}
     for buf, z in features.items():
         cv = KFold(folds, shuffle=True, random_state=seed)
         out["within"][buf] = {q: float(np.mean(cross_val_score(probe(), z, quantities[buf][q], cv=cv, scoring="r2")))
-                              for q in names}
+                              for q in sorted(quantities[buf])}
     src = [b for b in SOURCE if b in features]
     tgt = [b for b in TARGET if b in features]
     if src and tgt:

@@ -374,3 +374,11 @@ def test_feature_probe_reads_what_the_features_encode_in_each_domain():
         assert kept["within"]["target_learner"]["x"] > 0.95 and kept["source_to_target"]["x"] > 0.95
         lost = mod.probe_scores(flipped, quantities, kind)
         assert lost["within"]["target_learner"]["x"] > 0.95 and lost["source_to_target"]["x"] < 0
+    # a quantity only the target has (the cart of pend-to-cs): probed within, never across
+    cart = {b: {**quantities[b], **({"cart": x[b]} if b.startswith("target") else {})} for b in x}
+    both = mod.probe_scores(same, cart, "ridge")
+    assert "cart" in both["within"]["target_random"] and "cart" not in both["within"]["source_expert"]
+    assert set(both["source_to_target"]) == {"x"}
+    cs = mod.state_quantities("cs", np.arange(10, dtype=np.float32).reshape(2, 5))  # x, cos, sin, xdot, thetadot
+    assert sorted(cs) == ["cart_position", "pole_cos", "pole_velocity"] and cs["cart_position"].ravel().tolist() == [0, 5]
+    assert "cart_position" not in mod.state_quantities("pend", np.zeros((2, 3), dtype=np.float32))
