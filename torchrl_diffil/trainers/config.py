@@ -248,13 +248,13 @@ def variant_options(config: dict, scenario_id: str | None = None) -> dict:
     (:data:`DIFFIL_SCENARIO_SETTINGS`; a view copy reported as a paper scenario's run takes that
     one's); default: the config's own."""
     config, default = migrate_config(config), DIFFILRunConfig()
+    scenario = scenario_id or (config.get("scenario") or {}).get("id")
     out = {}
     for path in METHOD_OPTIONS:
         section, key = path.split(".")
         method = METHODS.get(config.get("method", "diffil"))
         if section != "sac" and (method.learner if method else config.get("method")) != section:
             continue  # another learner's section (the DIFF-IL ablations read diffil's)
-        scenario = scenario_id or (config.get("scenario") or {}).get("id")
         today = (diffil_scenario_default(key, scenario) if section == "diffil"
                  else getattr(getattr(default, section), key))
         if key in config.get(section, {}) and config[section][key] != today:

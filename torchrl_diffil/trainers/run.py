@@ -20,8 +20,8 @@ from pathlib import Path
 from ..objectives.methods import method_label
 from .config import MOVED_KEYS, ConfigError, DIFFILRunConfig, validate
 
-__all__ = ["prepare_run_dir", "resumed_setting_changes", "run_summary", "make_logger", "check_writable", "user_error_message", "exit_on_user_error",
-           "run_hydra_main", "register_config_envs", "run_config", "USER_ERROR_EXIT_CODE"]
+__all__ = ["prepare_run_dir", "resumed_setting_changes", "run_summary", "make_logger", "check_writable",
+           "user_error_message", "exit_on_user_error", "run_hydra_main", "register_config_envs", "run_config", "USER_ERROR_EXIT_CODE"]
 
 #: the exit code of a user's mistake (as ``argparse`` uses for bad arguments)
 USER_ERROR_EXIT_CODE = 2
@@ -120,15 +120,14 @@ def resumed_setting_changes(cfg: DIFFILRunConfig, stored: dict) -> dict:
 
     stored, now = migrate_config(stored), asdict(cfg)
     learner = METHODS[cfg.method].learner
-    paths = ["method", *(f"scenario.{k}" for k in ("source", "target", "source_shifts", "target_shifts",
-                                                   *SCENARIO_HYPERPARAMETERS))]
+    paths = [f"scenario.{k}" for k in ("source", "target", "source_shifts", "target_shifts", *SCENARIO_HYPERPARAMETERS)]
     paths += [p for p in METHOD_OPTIONS if p.split(".")[0] in ("sac", learner)]
-    changes = {}
+    changes = {"method": (stored["method"], cfg.method)} if stored.get("method", cfg.method) != cfg.method else {}
     for path in paths:
-        *section, key = path.split(".")
-        then, current = (stored.get(section[0]) or {}) if section else stored, now[section[0]] if section else now
-        if isinstance(then, dict) and key in then and then[key] != current[key]:
-            changes[path] = (then[key], current[key])
+        section, key = path.split(".")
+        then = stored.get(section)
+        if isinstance(then, dict) and key in then and then[key] != now[section][key]:
+            changes[path] = (then[key], now[section][key])
     return changes
 
 
