@@ -613,3 +613,23 @@ def test_the_fixed_budget_protocol_counts_whole_budgets_and_failures_only(tmp_pa
     assert cells[4] == f"{np.mean(values):.2f} ± {np.std(values):.2f}"
     # learned: above midway between random (25.8) and the target (739.51 - 48.54)
     assert cells[5] == "2 of 4" and cells[6] == f"{iqm:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def test_a_run_learned_only_above_midway_to_the_scenarios_target_whatever_its_method(tmp_path):
+    """DeGAIL's own CS-to-Pend number (6.0 ± 17.5) sits at random level: measured against it, a run
+    at 0 would count as learned. The bar is the scenario's DIFF-IL target for every method, and
+    IDP-to-IP / IP-to-IDP use the issue's targets, not the paper's σ ≈ 0."""
+    from torchrl_diffil.analysis.paper import scenario_target
+    from torchrl_diffil.analysis.results import find_runs
+    from torchrl_diffil.analysis.tables import protocol_table
+
+    for seed, value in ((0, 0.0), (1, 500.0)):
+        m = _write_metrics(tmp_path / f"s{seed}", "cs-to-pend", "degail", seed, [value] * 4)
+        m["references"] = {"target random policy": 0.0}
+        (tmp_path / f"s{seed}" / "metrics.json").write_text(json.dumps(m))
+    cells = [c.strip() for c in protocol_table(find_runs([tmp_path])).splitlines()[-1].strip("|").split("|")]
+    assert cells[5] == "1 of 2"  # 500 > (0 + 757.5) / 2 > 0
+    assert scenario_target("cs-to-pend") == pytest.approx(803.50 - 46.00)
+    assert scenario_target("cs-to-pend", "d3il") == pytest.approx(646.81 - 127.35)
+    assert (scenario_target("idp-to-ip"), scenario_target("ip-to-idp")) == (950.0, 9000.0)
+    assert scenario_target("pend-to-pend") is None

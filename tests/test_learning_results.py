@@ -60,6 +60,22 @@ def test_summary_records_the_cpu_its_costs_were_measured_on(results, tmp_path):
     assert (tmp_path / "results" / "runs" / "learning_pend-to-pend_t.png").stat().st_size > 1000
 
 
+def test_a_result_names_the_commits_and_cpus_of_the_processes_that_trained_it(results, tmp_path):
+    """A run resumed on another machine and commit: its JSON keeps both segments, its CPU is the
+    run's (not the summarizing machine's) and the cost table names both CPUs."""
+    from torchrl_diffil.analysis.tables import _run_cpu
+
+    m = _metrics(4)
+    cpu = {"cpus": 2, "torch_cpu_capability": "AVX512"}
+    m["segments"] = [{"from_epoch": 0, "commit": "a" * 40, "dirty": False, "machine": {**cpu, "cpu": "CPU one"}},
+                     {"from_epoch": 2, "commit": "b" * 40, "dirty": False, "machine": {**cpu, "cpu": "CPU two"}}]
+    results.cli("summarize", _write_run(tmp_path, m), "--tag", "t")
+    r = json.loads((tmp_path / "results" / "runs" / "learning_pend-to-pend_t.json").read_text())
+    assert [seg["commit"][0] for seg in r["segments"]] == ["a", "b"]
+    assert r["machine"]["cpu"] == "CPU two"
+    assert _run_cpu(r) == "CPU one (AVX512) + CPU two (AVX512)"
+
+
 def test_a_result_has_one_home(results, tmp_path):
     """A name summarised among the runs is refused among the study's (and found by name)."""
     from torchrl_diffil.analysis.learning import find_result
@@ -347,6 +363,7 @@ def test_the_status_counts_whole_budget_runs_on_todays_defaults_only():
     row = next(line for line in status_table([("a", low)]).splitlines() if line.startswith("| Pend-to-CS |"))
     assert "| 1 | 600.00 | missed (1 of 3 seeds) | — |" in row
     assert "| CS-to-Pend | 757.50 | 0 | — | no run counts yet | — |" in status_table([("a", low)])
+    assert "| IDP-to-IP | 950.00 | 0 |" in status_table([("a", low)])  # the issue's target, not 1000 - 0
 
 
 def test_feature_probe_reads_what_the_features_encode_in_each_domain():

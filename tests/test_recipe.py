@@ -85,6 +85,11 @@ def test_kill_and_resume(tmp_path, data_dir):
     assert m["epochs_done"] == 3
     assert [r["epoch"] for r in m["history"]] == [1, 2, 3]
     assert m["render_revisions"] == {"pend": 1, "cs": 2}  # what a later resume checks
+    # each process that trained the run is recorded with its code and machine
+    assert [seg["from_epoch"] for seg in m["segments"]] == [0, epoch_at_kill]
+    for seg in m["segments"]:
+        assert seg["commit"] is None or len(seg["commit"]) == 40
+        assert seg["machine"]["cpus"] == os.cpu_count() and "package_version" in seg
     # the resumed run continued from the stored B^TL: its oldest frames are still there
     ck2 = torch.load(ckpt, weights_only=True)
     assert torch.equal(ck2["target_learner"]["data"]["pixels"][: tl_at_kill.shape[0]], tl_at_kill)

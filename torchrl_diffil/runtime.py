@@ -30,13 +30,14 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
 import sys
 import warnings
 from dataclasses import dataclass, field
 
 import torch
 
-__all__ = ["use_recipe_defaults", "RecipeDefaults", "RECIPE_ENVIRON", "machine_info"]
+__all__ = ["use_recipe_defaults", "RecipeDefaults", "RECIPE_ENVIRON", "machine_info", "code_version"]
 
 #: Variables :func:`use_recipe_defaults` sets where they are unset (see the module docstring).
 RECIPE_ENVIRON: dict[str, str] = {"MUJOCO_GL": "egl", "LP_NUM_THREADS": "0"}
@@ -84,3 +85,27 @@ def machine_info() -> dict[str, str | int | None]:
     return {"platform": platform.platform(), "processor": platform.machine(),
             "cpu": cpu or platform.processor() or None, "cpus": os.cpu_count(),
             "torch_cpu_capability": torch.backends.cpu.get_cpu_capability()}
+
+
+def code_version() -> dict[str, str | bool | None]:
+    """What code a run was made with, for result files: the package's version and, when it is
+    imported from a git clone, the clone's commit and whether tracked files differed from it
+    (``dirty``). ``commit`` is ``None`` outside a clone or without git."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        package = version("torchrl_diffil")
+    except PackageNotFoundError:
+        package = None
+    here = os.path.dirname(os.path.abspath(__file__))
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", *args], cwd=here, capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
+    return {"package_version": package, "commit": commit, "dirty": None if status is None else bool(status)}

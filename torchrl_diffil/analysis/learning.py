@@ -75,7 +75,9 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
     later summaries of the same run until a resumption completes it (``""`` clears it);
     ``failure``: that stop was for a failure, so the fixed-budget protocol counts the run with its
     value at the stop (kept with the reason).
-    ``same_as``: :func:`check_same_as`'s record, to report a view copy's run as a paper scenario's."""
+    ``same_as``: :func:`check_same_as`'s record, to report a view copy's run as a paper scenario's.
+    ``machine``: what the run was timed on when its ``metrics.json`` does not record it (runs from
+    before its ``segments``: the summarizing machine, the same when summarized as it runs)."""
     from ..data.experts import expert_info
     from ..envs.scenarios import scenario_envs
     from ..trainers.health import health_summary
@@ -109,7 +111,9 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
         "paper": {k: paper[k] for k in ("diffil", "d3il", method) if k in paper},
         "config": m["config"], "render_revisions": render_revisions,
         **({"same_as": same_as} if same_as else {}),
-        "machine": machine or {},
+        # the processes that trained it (commit, machine); runs from before they were recorded have none
+        "segments": m.get("segments", []),
+        "machine": m["segments"][-1]["machine"] if m.get("segments") else machine or {},
     }
     out = Path(out)
     previous = json.loads(out.read_text()) if out.exists() else {}
@@ -316,21 +320,20 @@ def study_table(results: list[tuple[str, dict]], upto: int | None = None) -> str
 
 def status_table(results: list[tuple[str, dict]], method: str = "diffil") -> str:
     """Where ``method`` stands on each of the paper's scenarios, from ``results``: the target
-    (the paper's number less one σ), the runs on today's defaults and renderings that count
+    (:func:`~torchrl_diffil.analysis.paper.scenario_target`), the runs on today's defaults and renderings that count
     under the fixed-budget protocol (:func:`~torchrl_diffil.analysis.tables.run_protocol`) with
     their mean and whether it meets the target, and the best reading of the runs that do not
     count (stopped on success, cut short, or on an earlier rendering or another setting)."""
     from ..envs import SCENARIOS
     from .common import scenario_title
-    from .paper import PAPER_RESULTS
+    from .paper import scenario_target
     from .results import _as_metrics, run_budget, run_value
     from .tables import run_protocol
 
-    lines = ["| scenario | target (paper − 1σ) | runs that count | their mean | target | "
+    lines = ["| scenario | target | runs that count | their mean | target | "
              "other runs: best last-10 mean (runs) |", "| --- | ---: | ---: | ---: | --- | ---: |"]
     for scenario in SCENARIOS:
-        paper = PAPER_RESULTS.get(scenario, {}).get(method)
-        target = paper[0] - paper[1] if paper else None
+        target = scenario_target(scenario, method)
         runs = [_as_metrics(r) for _, r in results if r["scenario"] == scenario and r.get("method", "diffil") == method]
         # a run counts when it is on today's defaults and renderings and the protocol counts it
         counts = [";" not in run_budget(m) and run_protocol(m)["counts"] for m in runs]

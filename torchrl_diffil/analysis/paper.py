@@ -9,7 +9,7 @@ from __future__ import annotations
 from ..data.experts import EXPERTS_DIR, expert_info
 from ..envs import ENV_SPECS
 
-__all__ = ["PAPER_RESULTS", "expert_table"]
+__all__ = ["PAPER_RESULTS", "TARGET_OVERRIDES", "scenario_target", "expert_table"]
 
 #: Table 1 of the paper: scenario -> method -> (mean, std) of the final return.
 PAPER_RESULTS: dict[str, dict[str, tuple[float, float]]] = {
@@ -28,6 +28,21 @@ PAPER_RESULTS: dict[str, dict[str, tuple[float, float]]] = {
     "hopper-to-walker": {"diffil": (2.01, 0.19), "d3il": (-0.06, 0.02), "degail": (0.00, 0.01), "gwil": (-0.03, 0.05), "tpil": (0.00, 0.01)},
     "hopper-to-cheetah": {"diffil": (2.32, 0.58), "d3il": (0.22, 0.22), "degail": (0.50, 0.37), "gwil": (0.33, 0.35), "tpil": (0.00, 0.00)},
 }
+
+#: DIFF-IL targets set apart from "the paper's number less one σ" (the reliability issue's): with
+#: σ ≈ 0 that is the task's ceiling (IDP-to-IP's 1000 is every step balanced) or above our own
+#: target expert (IP-to-IDP's 9357.65 against the shipped idp expert's 9356.7).
+TARGET_OVERRIDES: dict[str, float] = {"ip-to-idp": 9000.0, "idp-to-ip": 950.0}
+
+
+def scenario_target(scenario: str, method: str = "diffil") -> float | None:
+    """The figure a run of ``method`` on ``scenario`` is measured against: the paper's Table 1
+    number less one σ (DIFF-IL: :data:`TARGET_OVERRIDES` where set); ``None`` when Table 1 has
+    no such cell (docs/learning/protocol.md)."""
+    if method == "diffil" and scenario in TARGET_OVERRIDES:
+        return TARGET_OVERRIDES[scenario]
+    paper = PAPER_RESULTS.get(scenario, {}).get(method)
+    return paper[0] - paper[1] if paper else None
 
 
 def expert_table() -> str:

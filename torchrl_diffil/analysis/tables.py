@@ -8,7 +8,7 @@ import numpy as np
 
 from ..envs import ALL_SCENARIOS
 from .common import method_label, scenario_title
-from .paper import PAPER_RESULTS
+from .paper import PAPER_RESULTS, scenario_target
 
 from .results import OUR_METHODS, PAPER_BASELINES, _scale, earlier_renderings, run_budget, run_value, uses_per_step
 
@@ -180,12 +180,15 @@ def _run_settings(metrics: dict) -> str:
 
 
 def _run_cpu(metrics: dict) -> str:
-    """The CPU a summarized run was timed on (``machine`` of a result JSON; ``—`` when unrecorded):
+    """The CPU(s) a summarized run was timed on (its ``segments``' machines, else ``machine``; ``—`` when unrecorded):
     bf16 autocast is fast only with AVX-512 bf16 kernels, so costs differ several-fold by CPU."""
-    mach = metrics.get("machine") or {}
-    if not mach.get("cpu"):
-        return "—"
-    return f"{mach['cpu']} ({mach['torch_cpu_capability']})" if mach.get("torch_cpu_capability") else mach["cpu"]
+    machines = [seg["machine"] for seg in metrics.get("segments") or []] or [metrics.get("machine") or {}]
+    names = []
+    for mach in machines:  # a run resumed on another CPU names each
+        if mach.get("cpu"):
+            name = f"{mach['cpu']} ({mach['torch_cpu_capability']})" if mach.get("torch_cpu_capability") else mach["cpu"]
+            names += [name] if name not in names else []
+    return " + ".join(names) or "—"
 
 
 def last10_at_steps(metrics: dict, env_steps: int) -> float | None:
@@ -284,12 +287,15 @@ def iqm_with_ci(values, reps: int = 2000, seed: int = 0) -> tuple[float, float, 
 
 
 def _learned_bar(metrics: dict) -> float | None:
-    """Midway between the target's random policy and the target (the paper's number less one σ)."""
-    paper = PAPER_RESULTS.get(metrics["scenario"], {}).get(metrics["method"])
+    """Midway between the target's random policy and the scenario's DIFF-IL target
+    (:func:`~torchrl_diffil.analysis.paper.scenario_target`), for every method alike: a method's
+    own paper number can sit at random level (DeGAIL on CS-to-Pend 6.0 ± 17.5), which would count
+    a run that learned nothing."""
+    target = scenario_target(metrics["scenario"])
     random = (metrics.get("references") or {}).get("target random policy")
-    if paper is None or random is None:
+    if target is None or random is None:
         return None
-    return (random * _scale(metrics["scenario"]) + paper[0] - paper[1]) / 2
+    return (random * _scale(metrics["scenario"]) + target) / 2
 
 
 def protocol_table(runs: list[dict], last: int = 10) -> str:

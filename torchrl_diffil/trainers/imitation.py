@@ -46,6 +46,7 @@ from ..envs import ENV_SPECS, make_env, registered_description, render_revision
 from ..modules.fused import cpu_bf16_supported
 from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
 from ..objectives import BUFFER_NAMES
+from ..runtime import code_version, machine_info
 from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
 from .config import DIFFILRunConfig, resolve_bf16
 from .flops import model_step_flops
@@ -470,6 +471,9 @@ class ImitationRun:
     history: list[dict] = field(default_factory=list)
     eval_returns: list[float] = field(default_factory=list)
     final_eval: dict | None = None
+    #: the processes that trained the run, oldest first: the epoch each began at, its code
+    #: (:func:`~torchrl_diffil.runtime.code_version`) and machine (:meth:`begin_segment`)
+    segments: list[dict] = field(default_factory=list)
     _model_phase_flops: float | None = None
 
     @property
@@ -510,7 +514,15 @@ class ImitationRun:
             "wall": self.wall, "eval_returns": torch.tensor(self.eval_returns, dtype=torch.float64),
             "history_json": torch.frombuffer(bytearray(json.dumps(self.history).encode()), dtype=torch.uint8),
             "final_eval_json": torch.frombuffer(bytearray(json.dumps(self.final_eval).encode()), dtype=torch.uint8),
+            "segments_json": torch.frombuffer(bytearray(json.dumps(self.segments).encode()), dtype=torch.uint8),
         }
+
+    def begin_segment(self) -> dict:
+        """Record that this process trains the run from its current epoch, with its code and
+        machine (a resumed run may continue on another commit or CPU: its results say so)."""
+        seg = {"from_epoch": self.epoch, **code_version(), "machine": machine_info()}
+        self.segments.append(seg)
+        return seg
 
     def save_checkpoint(self) -> Path:
         return atomic_save(self.state_dict(), self.checkpoint_path)
@@ -531,6 +543,8 @@ class ImitationRun:
                 gen.set_state(ck[name])
         if "final_eval_json" in ck:
             self.final_eval = json.loads(bytes(ck["final_eval_json"].tolist()).decode())
+        # absent from older checkpoints: their first processes went unrecorded
+        self.segments = json.loads(bytes(ck["segments_json"].tolist()).decode()) if "segments_json" in ck else []
         self.epoch, self.env_steps, self.wall = int(ck["epoch"]), int(ck["env_steps"]), float(ck["wall"])
         self.eval_returns = ck["eval_returns"].tolist()
         self.history = json.loads(bytes(ck["history_json"].tolist()).decode())
@@ -545,6 +559,7 @@ class ImitationRun:
             "final_eval": self.final_eval, "health": health_summary(self.history),
             "eval_returns": self.eval_returns, "history": self.history, "config": asdict(self.cfg),
             "render_revisions": render_revisions(self.cfg), "env_descriptions": env_descriptions(self.cfg),
+            "segments": self.segments,
         }
 
     def write_metrics(self) -> dict:
