@@ -1,7 +1,7 @@
 """The paper's analysis figures for one trained run, from its checkpoint.
 
     python recipes/analyze.py runs/diffil/cs-to-pend/diffil/seed0                 # all three
-    python recipes/analyze.py <run_dir> --figures tsne --n-per-buffer 500 --out docs/analysis
+    python recipes/analyze.py <run_dir> --figures tsne --n-per-buffer 500 --out docs/learning/analysis/<name>
     python recipes/analyze.py <run_dir> --tl-episode rollout                      # roll the actor out
     python recipes/analyze.py <run_dir> --result benchmarks/results/runs/<name>.json   # numbers into its result
 

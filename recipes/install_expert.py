@@ -6,7 +6,8 @@
 
 Writes ``torchrl_diffil/experts/<env>.json`` (kind, training record, mean/std return of 10
 deterministic episodes next to a uniform random policy's, on the expert episode length) and,
-for SAC, copies the actor weights to ``<env>.pt``.
+for SAC, copies the actor weights to ``<env>.pt``. An installed expert that scored higher is
+kept unless ``--replace`` (datasets and runs built on it would otherwise change under a user).
 """
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ def main(argv=None):
     src.add_argument("--table", action="store_true", help="print the markdown table of the shipped experts")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--replace", action="store_true", help="install even over an installed expert that scored higher")
     a = p.parse_args(argv)
     if a.table:
         from torchrl_diffil.analysis.paper import expert_table
@@ -72,6 +74,12 @@ def main(argv=None):
         "expert_return_mean": expert.mean().item(), "expert_return_std": expert.std().item(),
         "random_return_mean": rand.mean().item(), "random_return_std": rand.std().item(),
     })
+    installed = EXPERTS_DIR / f"{env_id}.json"
+    if installed.exists() and not a.replace:
+        before = json.loads(installed.read_text()).get("expert_return_mean")
+        if before is not None and before > expert.mean().item():
+            raise SystemExit(f"{env_id}: the installed expert scored {before:.1f}, this one {expert.mean():.1f} "
+                             f"(on {a.episodes} episodes); {installed} is left as it is (--replace installs it anyway)")
     if not a.scripted:
         shutil.copyfile(run / "actor.pt", EXPERTS_DIR / f"{env_id}.pt")
     (EXPERTS_DIR / f"{env_id}.json").write_text(json.dumps(record, indent=2))

@@ -2,15 +2,15 @@
 draw tables and figures from such JSONs.
 
     # a run (recipes/diffil.py; the same command plus resume=true continues it after a kill)
-    python recipes/diffil.py scenario=pend-to-cs seed=1 budget=paper budget.tl_init_size=10000 \\
-        out_dir=runs/learning/pend-to-cs/diffil/seed1
-    # its result JSON and curve, any time (also while it runs): benchmarks/results/runs/learning_pend-to-cs_s1.json
-    python recipes/results.py summarize runs/learning/pend-to-cs/diffil/seed1
+    python recipes/diffil.py scenario=pend-to-cs seed=1 budget=paper budget.tl_init_size=10000 budget.epochs=150 \\
+        out_dir=runs/learning/pend-to-cs/diffil_freeze50/seed1
+    # its result JSON and curve, any time (also while it runs): benchmarks/results/runs/learning_pend-to-cs_freeze50_s1.json
+    python recipes/results.py summarize runs/learning/pend-to-cs/diffil_freeze50/seed1 --tag freeze50
     # a screen of a setting, with a tag naming it, among the study's results; why it stopped
     python recipes/results.py summarize runs/learning/pend-to-cs/diffil_freeze15/seed1 --tag freeze15 \\
         --kind study --stopped "screen: 40 epochs"
     # tables and figures of committed results, by name
-    python recipes/results.py table pend-to-cs_s1 cs-to-pend_trackcam
+    python recipes/results.py table pend-to-cs_ltr10_freeze50_s1 cs-to-pend_trackcam
     python recipes/results.py table --all-runs    # every result in runs/ (docs/learning/runs.md)
     python recipes/results.py study --upto 20 pend-to-cs_trackcam_s1 pend-to-cs_freeze15_s1
     python recipes/results.py curves --scenario pend-to-cs pend-to-cs_d3il_view_stable pend-to-cs_trackcam_s1

@@ -1,6 +1,7 @@
 """Datasets, frame buffers and experts: rebuild on mismatch, corruption detection,
 sequences within episodes, determinism, experts that load and act."""
 import json
+import os
 import warnings
 
 import pytest
@@ -384,3 +385,37 @@ def test_a_changed_rendering_gets_its_own_dataset_and_keeps_the_old_one(tmp_path
     assert torch.equal(new.data["observation"], old.data["observation"])  # same states, re-rendered
     with pytest.raises(DatasetError, match="mismatch on 'render_revision'"):
         load_dataset(tmp_path / dirs[0], {"render_revision": 3})
+
+
+def test_installing_a_weaker_expert_keeps_the_installed_one_unless_replace(tmp_path, monkeypatch):
+    """recipes/install_expert.py measures the new expert first; one that scores below the installed
+    expert is refused with both numbers, and nothing is written, unless ``--replace``."""
+    import importlib.util
+    import shutil
+    from pathlib import Path
+
+    from torchrl_diffil.runtime import RECIPE_ENVIRON
+
+    for name, value in RECIPE_ENVIRON.items():  # what the recipe would set, restored after the test
+        monkeypatch.setenv(name, os.environ.get(name, value))
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("install_expert", root / "recipes" / "install_expert.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    experts = tmp_path / "experts"
+    experts.mkdir()
+    strong = {**expert_info("cs"), "expert_return_mean": 1e9}  # an installed expert no policy beats
+    (experts / "cs.json").write_text(json.dumps(strong))
+    monkeypatch.setattr(mod, "EXPERTS_DIR", experts)
+    run = tmp_path / "run"  # a train_expert.py output: the shipped actor and its training record
+    run.mkdir()
+    shutil.copyfile(EXPERTS_DIR / "cs.pt", run / "actor.pt")
+    (run / "training.json").write_text(json.dumps({"steps": 1, "updates": 1, "wall_time_s": 1.0, "history": [],
+                                                   "config": {}}))
+    args = ["--env", "cs", "--from", str(run), "--episodes", "1"]
+    with pytest.raises(SystemExit, match=r"installed expert scored 1000000000\.0.*--replace"):
+        mod.main(args)
+    assert json.loads((experts / "cs.json").read_text()) == strong and not (experts / "cs.pt").exists()
+    mod.main([*args, "--replace"])
+    assert json.loads((experts / "cs.json").read_text())["expert_return_mean"] < 1e9
+    assert (experts / "cs.pt").read_bytes() == (EXPERTS_DIR / "cs.pt").read_bytes()

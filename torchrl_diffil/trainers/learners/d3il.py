@@ -24,8 +24,10 @@ first comparison runs used.
 
 Rewards: every ``B^TL`` row is relabelled with :func:`~torchrl_diffil.objectives.d3il.d3il_reward`
 of the reward discriminator on ``E_b^T(o_seq,t+1)``. SAC is the harness's (the paper's
-shared learner, lr 1e-3, α from 1 tuned, as the code's) on true target states; the code's 5,000
-random steps are ``B^TL``'s random initial rows.
+shared learner, lr 1e-3 as the code's, α tuned from the harness's 1 where the code's
+``run_d3il.py`` starts it at 0.1: one SAC for every method) on true target states; the code's 5,000
+random steps are ``B^TL``'s random initial rows. Images: 32 px on the pendulum family, as the code's
+DMC settings (``im_side``).
 """
 from __future__ import annotations
 
