@@ -74,6 +74,10 @@ def test_a_result_names_the_commits_and_cpus_of_the_processes_that_trained_it(re
     assert [seg["commit"][0] for seg in r["segments"]] == ["a", "b"]
     assert r["machine"]["cpu"] == "CPU two"
     assert _run_cpu(r) == "CPU one (AVX512) + CPU two (AVX512)"
+    # a run begun under older code and resumed: its first epochs went unrecorded
+    assert _run_cpu({"segments": [{"from_epoch": 0, "machine": None, "unrecorded": True}, m["segments"][1]]}) == \
+        "? + CPU two (AVX512)"
+    assert _run_cpu({"machine": {}}) == "—"
 
 
 def test_a_result_has_one_home(results, tmp_path):

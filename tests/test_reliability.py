@@ -224,3 +224,21 @@ def test_a_resume_under_other_settings_than_the_run_records_is_refused_unless_a_
     prepare_run_dir(tiny_config(run, tmp_path / "data", resume=True, diffil={"lambda_label_seq_target_random": None}))
     prepare_run_dir(tiny_config(run, tmp_path / "data", resume=True, fork=True))
     assert yaml.safe_load((run / "config.yaml").read_text())["diffil"]["lambda_label_seq_target_random"] == 10.0
+
+
+def test_segments_record_each_training_process_and_mark_older_checkpoints_unrecorded(tmp_path, data_dir):
+    """A process records its segment only when it has epochs left to train; a checkpoint from
+    before segments were recorded reads as one unrecorded segment from epoch 0."""
+    from torchrl_diffil.trainers.imitation import ImitationRun, checkpoint_segments
+
+    cfg = _cfg(tmp_path, data_dir, epochs=2)
+    run = ImitationRun(cfg=cfg, run_dir=tmp_path, buffers={}, replay=None, learner=None, sac=None, env=None,
+                       eval_env=None)
+    seg = run.begin_segment()
+    assert run.segments == [seg] and seg["from_epoch"] == 0 and seg["machine"]["cpus"]
+    run.epoch = 2  # its budget run: a resume trains nothing and records nothing
+    run.begin_segment()
+    assert len(run.segments) == 1
+    assert checkpoint_segments({}) == [{"from_epoch": 0, "commit": None, "machine": None, "unrecorded": True}]
+    stored = torch.frombuffer(bytearray(b'[{"from_epoch": 0}]'), dtype=torch.uint8)
+    assert checkpoint_segments({"segments_json": stored}) == [{"from_epoch": 0}]

@@ -76,3 +76,25 @@ def test_use_recipe_defaults_warns_when_mujoco_was_imported_first():
             "    warnings.simplefilter('always'); use_recipe_defaults()\n"
             "print(json.dumps([str(x.message) for x in w]))")
     assert any("no effect" in m for m in _python(code))
+
+
+def test_code_version_names_the_clone_it_is_imported_from_and_no_enclosing_repository(tmp_path):
+    """A run records the commit of the clone the package is imported from; a copy of the package
+    inside some other repository (a venv in a clone, a dotfiles repo) records none of its commits."""
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=tmp_path, capture_output=True, text=True, check=True).stdout.strip()
+
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "mod.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", "pkg/mod.py")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    ours = runtime.code_version(str(tmp_path / "pkg"))
+    assert ours["commit"] == git("rev-parse", "HEAD") and ours["dirty"] is False
+    (tmp_path / "pkg" / "mod.py").write_text("x = 2\n")
+    assert runtime.code_version(str(tmp_path / "pkg"))["dirty"] is True
+    inside = tmp_path / "venv" / "site-packages" / "pkg"
+    inside.mkdir(parents=True)
+    assert runtime.code_version(str(inside))["commit"] is None
+    from torchrl_diffil import __version__
+    assert ours["package_version"] == __version__

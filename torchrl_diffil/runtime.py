@@ -1,4 +1,5 @@
-"""Opt-in process settings for the recipes and benchmarks: nothing here runs on import.
+"""Opt-in process settings for the recipes and benchmarks, and what a run records of its code and
+machine: nothing here runs on import.
 
 ``import torchrl_diffil`` changes neither the process environment nor the behaviour of its
 dependencies, so the library can be dropped into any TorchRL project. The recipes and
@@ -87,25 +88,28 @@ def machine_info() -> dict[str, str | int | None]:
             "torch_cpu_capability": torch.backends.cpu.get_cpu_capability()}
 
 
-def code_version() -> dict[str, str | bool | None]:
-    """What code a run was made with, for result files: the package's version and, when it is
-    imported from a git clone, the clone's commit and whether tracked files differed from it
-    (``dirty``). ``commit`` is ``None`` outside a clone or without git."""
-    from importlib.metadata import PackageNotFoundError, version
+def code_version(package: str | None = None) -> dict[str, str | bool | None]:
+    """What code a run was made with, for result files: the package's version and, when the
+    package (its folder: ``package``, by default this one's) sits in a git clone's own tree, the
+    clone's commit and whether tracked files differed from it (``dirty``). ``commit`` is ``None``
+    otherwise (an installed copy, even one in a venv inside some repository; no git)."""
+    from . import __version__
 
-    try:
-        package = version("torchrl_diffil")
-    except PackageNotFoundError:
-        package = None
-    here = os.path.dirname(os.path.abspath(__file__))
+    package = package or os.path.dirname(os.path.abspath(__file__))
+    # git's own variables would point it elsewhere; optional locks off: sweep jobs call it at once
+    env = {k: v for k, v in os.environ.items() if k not in ("GIT_DIR", "GIT_WORK_TREE", "GIT_INDEX_FILE")}
+    env["GIT_OPTIONAL_LOCKS"] = "0"
 
     def git(*args: str) -> str | None:
         try:
-            out = subprocess.run(["git", *args], cwd=here, capture_output=True, text=True, timeout=10)
+            out = subprocess.run(["git", *args], cwd=package, env=env, capture_output=True, text=True, timeout=10)
         except (OSError, subprocess.SubprocessError):
             return None
         return out.stdout.strip() if out.returncode == 0 else None
 
-    commit = git("rev-parse", "HEAD")
+    top = git("rev-parse", "--show-toplevel")
+    # a copy installed in a venv inside some repository is not that repository's code
+    ours = top is not None and os.path.realpath(top) == os.path.realpath(os.path.dirname(package))
+    commit = git("rev-parse", "HEAD") if ours else None
     status = git("status", "--porcelain", "--untracked-files=no") if commit else None
-    return {"package_version": package, "commit": commit, "dirty": None if status is None else bool(status)}
+    return {"package_version": __version__, "commit": commit, "dirty": None if status is None else bool(status)}

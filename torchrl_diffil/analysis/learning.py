@@ -113,7 +113,8 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
         **({"same_as": same_as} if same_as else {}),
         # the processes that trained it (commit, machine); runs from before they were recorded have none
         "segments": m.get("segments", []),
-        "machine": m["segments"][-1]["machine"] if m.get("segments") else machine or {},
+        "machine": next((seg["machine"] for seg in reversed(m.get("segments", [])) if seg.get("machine")),
+                        machine or {}),
     }
     out = Path(out)
     previous = json.loads(out.read_text()) if out.exists() else {}

@@ -180,14 +180,20 @@ def _run_settings(metrics: dict) -> str:
 
 
 def _run_cpu(metrics: dict) -> str:
-    """The CPU(s) a summarized run was timed on (its ``segments``' machines, else ``machine``; ``—`` when unrecorded):
-    bf16 autocast is fast only with AVX-512 bf16 kernels, so costs differ several-fold by CPU."""
-    machines = [seg["machine"] for seg in metrics.get("segments") or []] or [metrics.get("machine") or {}]
+    """The CPU(s) a summarized run was timed on: its ``segments``' machines (``?`` for a process
+    that went unrecorded, e.g. before a resume under newer code), else ``machine``; ``—`` when
+    unrecorded. bf16 autocast is fast only with AVX-512 bf16 kernels, so costs differ several-fold by CPU."""
+    segments = metrics.get("segments") or []
     names = []
-    for mach in machines:  # a run resumed on another CPU names each
+    for mach in [seg.get("machine") or {} for seg in segments] or [metrics.get("machine") or {}]:
         if mach.get("cpu"):
             name = f"{mach['cpu']} ({mach['torch_cpu_capability']})" if mach.get("torch_cpu_capability") else mach["cpu"]
-            names += [name] if name not in names else []
+        elif segments:
+            name = "?"
+        else:
+            continue
+        if name not in names:
+            names.append(name)
     return " + ".join(names) or "—"
 
 

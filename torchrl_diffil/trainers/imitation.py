@@ -57,8 +57,8 @@ from .seeds import stream_generator, stream_seed
 __all__ = ["NonFiniteError", "load_static_datasets", "run_image_size", "make_buffers", "make_health_rows",
            "Replay", "make_replay_buffers", "make_learner", "make_envs", "SAC", "make_sac", "make_collector",
            "fill_target_learner", "model_batch", "model_phase", "relabel", "health_row", "sac_update", "collect",
-           "evaluate", "finish_row", "PhaseTimer", "finite_check", "ImitationRun", "render_revisions",
-           "env_descriptions", "peak_rss_mib"]
+           "evaluate", "finish_row", "PhaseTimer", "finite_check", "ImitationRun", "checkpoint_segments",
+           "render_revisions", "env_descriptions", "peak_rss_mib"]
 
 
 def peak_rss_mib() -> float | None:
@@ -519,8 +519,11 @@ class ImitationRun:
 
     def begin_segment(self) -> dict:
         """Record that this process trains the run from its current epoch, with its code and
-        machine (a resumed run may continue on another commit or CPU: its results say so)."""
+        machine (a resumed run may continue on another commit or CPU: its results say so); not
+        recorded for a run that has already run its budget."""
         seg = {"from_epoch": self.epoch, **code_version(), "machine": machine_info()}
+        if self.epoch >= self.cfg.budget.epochs:  # a finished run, resumed: this process trains nothing
+            return seg
         self.segments.append(seg)
         return seg
 
@@ -543,8 +546,7 @@ class ImitationRun:
                 gen.set_state(ck[name])
         if "final_eval_json" in ck:
             self.final_eval = json.loads(bytes(ck["final_eval_json"].tolist()).decode())
-        # absent from older checkpoints: their first processes went unrecorded
-        self.segments = json.loads(bytes(ck["segments_json"].tolist()).decode()) if "segments_json" in ck else []
+        self.segments = checkpoint_segments(ck)
         self.epoch, self.env_steps, self.wall = int(ck["epoch"]), int(ck["env_steps"]), float(ck["wall"])
         self.eval_returns = ck["eval_returns"].tolist()
         self.history = json.loads(bytes(ck["history_json"].tolist()).decode())
@@ -566,6 +568,15 @@ class ImitationRun:
         summary = self.metrics()
         (self.run_dir / "metrics.json").write_text(json.dumps(summary, indent=2))
         return summary
+
+
+def checkpoint_segments(ck: dict) -> list[dict]:
+    """The processes a checkpoint records (:attr:`ImitationRun.segments`); one from before they were
+    recorded gets a single unrecorded segment from epoch 0, so its results never credit the
+    resuming machine with the epochs before."""
+    if "segments_json" in ck:
+        return json.loads(bytes(ck["segments_json"].tolist()).decode())
+    return [{"from_epoch": 0, "commit": None, "machine": None, "unrecorded": True}]
 
 
 def _views_generator(views: dict[str, ReplayBuffer]) -> torch.Generator | None:
