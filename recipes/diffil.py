@@ -126,11 +126,12 @@ def train(run) -> dict:
 def run_diffil(cfg: DIFFILRunConfig) -> dict:
     """A whole run of a validated config: its output directory checked and prepared, its logger,
     :func:`build`, :func:`train`; prints where everything is and returns the metrics."""
-    from torchrl_diffil.trainers.run import make_logger, prepare_run_dir, run_summary
+    from torchrl_diffil.trainers.run import make_logger, prepare_run_dir, run_dir_lock, run_summary
 
     run_dir = prepare_run_dir(cfg)
-    logger = make_logger(cfg.logger, run_dir, f"{cfg.scenario.id}_{cfg.method}_s{cfg.seed}")
-    metrics = train(build(cfg, logger))
+    with run_dir_lock(run_dir):  # one process per run directory
+        logger = make_logger(cfg.logger, run_dir, f"{cfg.scenario.id}_{cfg.method}_s{cfg.seed}")
+        metrics = train(build(cfg, logger))
     print(run_summary(cfg, metrics))
     return metrics
 

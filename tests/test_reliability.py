@@ -242,3 +242,24 @@ def test_segments_record_each_training_process_and_mark_older_checkpoints_unreco
     assert checkpoint_segments({}) == [{"from_epoch": 0, "commit": None, "machine": None, "unrecorded": True}]
     stored = torch.frombuffer(bytearray(b'[{"from_epoch": 0}]'), dtype=torch.uint8)
     assert checkpoint_segments({"segments_json": stored}) == [{"from_epoch": 0}]
+
+
+def test_a_second_process_on_a_run_directory_is_refused(tmp_path):
+    """Two processes training one out_dir (a command started twice) would interleave checkpoints:
+    while one holds the directory, another is refused with the directory named."""
+    import subprocess
+    import sys
+
+    from torchrl_diffil.trainers.config import ConfigError
+    from torchrl_diffil.trainers.run import run_dir_lock
+
+    code = ("import sys; from torchrl_diffil.trainers.run import run_dir_lock\n"
+            "with run_dir_lock(sys.argv[1]): print('ok')")
+    with run_dir_lock(tmp_path / "run"):
+        other = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], capture_output=True, text=True)
+        assert other.returncode != 0 and "another process is training the run in" in other.stderr
+        with pytest.raises(ConfigError, match="another process"):  # a second open in this process, too
+            with run_dir_lock(tmp_path / "run"):
+                pass
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], capture_output=True, text=True)
+    assert done.stdout.strip() == "ok"  # released when the first is done

@@ -20,7 +20,7 @@ from pathlib import Path
 from ..objectives.methods import method_label
 from .config import MOVED_KEYS, ConfigError, DIFFILRunConfig, validate
 
-__all__ = ["prepare_run_dir", "resumed_setting_changes", "run_summary", "make_logger", "check_writable",
+__all__ = ["prepare_run_dir", "run_dir_lock", "resumed_setting_changes", "run_summary", "make_logger", "check_writable",
            "user_error_message", "exit_on_user_error", "run_hydra_main", "register_config_envs", "run_config", "USER_ERROR_EXIT_CODE"]
 
 #: the exit code of a user's mistake (as ``argparse`` uses for bad arguments)
@@ -129,6 +129,27 @@ def resumed_setting_changes(cfg: DIFFILRunConfig, stored: dict) -> dict:
         if isinstance(then, dict) and key in then and then[key] != now[section][key]:
             changes[path] = (then[key], now[section][key])
     return changes
+
+
+@contextmanager
+def run_dir_lock(run_dir: Path):
+    """Held while a process trains the run in ``run_dir``: a second process on the same directory
+    (a command started twice) would interleave two runs' checkpoints and logs, so it is refused
+    with :class:`ConfigError` before it builds anything."""
+    import fcntl
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / ".run.lock", "w") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"another process is training the run in {run_dir}: wait for it or stop it "
+                              "(nothing was changed)") from None
+        try:
+            yield run_dir
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def prepare_run_dir(cfg: DIFFILRunConfig) -> Path:
