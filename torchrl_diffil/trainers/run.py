@@ -136,20 +136,16 @@ def run_dir_lock(run_dir: Path):
     """Held while a process trains the run in ``run_dir``: a second process on the same directory
     (a command started twice) would interleave two runs' checkpoints and logs, so it is refused
     with :class:`ConfigError` before it builds anything."""
-    import fcntl
+    from ..data.datasets import locked
+
+    def refuse():
+        raise ConfigError(f"another process is training the run in {run_dir}: wait for it or stop it "
+                          "(nothing was changed)")
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    with open(run_dir / ".run.lock", "w") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ConfigError(f"another process is training the run in {run_dir}: wait for it or stop it "
-                              "(nothing was changed)") from None
-        try:
-            yield run_dir
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
+    with locked(run_dir / ".run.lock", waiting=refuse):
+        yield run_dir
 
 
 def prepare_run_dir(cfg: DIFFILRunConfig) -> Path:
