@@ -71,3 +71,48 @@ def test_replay_buffer_dumps_and_loads(tmp_path):
     other.loads(tmp_path / "rb")
     assert len(other) == 12
     assert torch.equal(other.sample()["pixels_seq"], nxt["pixels_seq"])
+
+
+def test_start_rows_come_last_from_episode_starts_and_zero_keeps_the_uniform_draws():
+    buf = FrameBuffer(data=_rows([5, 7, 3]))  # episodes start at rows 0, 5 and 12
+    assert buf.episode_start_rows().tolist() == [0, 5, 12]
+    uniform = buf.sample_indices(8, torch.Generator().manual_seed(2))
+    assert torch.equal(buf.sample_indices(8, torch.Generator().manual_seed(2), start_rows=0), uniform)
+    rb = frame_replay_buffer(buf, keys=("pixels_seq", "step_count"), generator=torch.Generator().manual_seed(2),
+                             start_rows=3)
+    for _ in range(5):
+        steps = rb.sample(8)["step_count"].flatten()
+        assert steps[-3:].tolist() == [0, 0, 0]
+    # the uniform part still reaches rows past the episode starts
+    assert (buf.sample_indices(64, torch.Generator().manual_seed(0), start_rows=3)[:-3] % 5 != 0).any()
+
+
+def test_start_rows_fail_clearly_without_an_episode_start_or_beyond_the_batch():
+    import pytest
+
+    buf = FrameBuffer(data=_rows([6]))
+    with pytest.raises(ValueError, match=r"start_rows=5: must lie in \[0, 4\]"):
+        buf.sample_indices(4, start_rows=5)
+    wrapped = FrameBuffer(capacity=4)
+    wrapped.extend(_rows([6]))  # the FIFO kept rows t = 2..5: no episode start is stored
+    with pytest.raises(RuntimeError, match="no episode-start row"):
+        wrapped.sample_indices(4, start_rows=1)
+
+
+def test_the_runs_model_and_recalibration_batches_take_start_rows_and_diagnostics_stay_uniform():
+    from torchrl_diffil.objectives import BUFFER_NAMES
+    from torchrl_diffil.trainers.config import DIFFILRunConfig
+    from torchrl_diffil.trainers.learners.diffil import DIFFILConfig
+    from torchrl_diffil.trainers.imitation import make_replay_buffers
+
+    buffers = {n: FrameBuffer(data=_rows([5, 7])) for n in BUFFER_NAMES}
+    keys = ("pixels_seq", "step_count", "episode_length")
+    for method, expected in (("diffil", 2), ("no_frame_label", 2), ("tpil", 0)):
+        cfg = DIFFILRunConfig(method=method, diffil=DIFFILConfig(start_rows_per_buffer=2))
+        replay = make_replay_buffers(cfg, buffers, keys)
+        for n in BUFFER_NAMES:
+            assert replay.model[n].sampler.start_rows == expected, (method, n)
+            assert replay.recalibration[n].sampler.start_rows == expected, (method, n)
+            assert replay.diagnostics[n].sampler.start_rows == 0
+        if expected:
+            assert replay.model["source_expert"].sample(6)["step_count"].flatten()[-2:].tolist() == [0, 0]

@@ -121,10 +121,26 @@ class FrameBuffer:
         n = size if n is None else min(n, size)
         return (self.oldest + torch.arange(size - n, size)) % self.capacity
 
-    def sample_indices(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    def episode_start_rows(self) -> torch.Tensor:
+        """Storage rows that begin an episode (``step_count`` 0: the reset observation)."""
+        return torch.nonzero(self._data["step_count"].reshape(-1)[: self._size] == 0).flatten()
+
+    def sample_indices(self, n: int, generator: torch.Generator | None = None, start_rows: int = 0) -> torch.Tensor:
+        """``n`` uniform storage rows; with ``start_rows`` > 0 the last ``start_rows`` of them are
+        drawn uniformly among :meth:`episode_start_rows` instead (0: the same draws as before the
+        option existed)."""
         if self._size == 0:
             raise RuntimeError("cannot sample from an empty FrameBuffer")
-        return torch.randint(self._size, (n,), generator=generator)
+        if not start_rows:
+            return torch.randint(self._size, (n,), generator=generator)
+        if not 0 < start_rows <= n:
+            raise ValueError(f"start_rows={start_rows}: must lie in [0, {n}] (the batch's rows)")
+        starts = self.episode_start_rows()
+        if starts.numel() == 0:
+            raise RuntimeError(f"no episode-start row (step_count 0) among the {self._size} stored rows "
+                               f"to draw start_rows={start_rows} from")
+        uniform = torch.randint(self._size, (n - start_rows,), generator=generator)
+        return torch.cat([uniform, starts[torch.randint(starts.numel(), (start_rows,), generator=generator)]])
 
     def sequence_indices(self, idx: torch.Tensor, length: int = SEQ_LEN) -> torch.Tensor:
         """Row indices ``[N, length]`` of the frames ``t-length+1 .. t`` ending at rows ``idx``,
@@ -373,16 +389,18 @@ class FrameWriter(Writer):
 
 class FrameSampler(_DumpsStateDict, Sampler):
     """Uniform row indices drawn from an explicit ``torch.Generator`` (reproducible, and its
-    state is part of :meth:`state_dict`); the same draws as :meth:`FrameBuffer.sample_indices`."""
+    state is part of :meth:`state_dict`); the same draws as :meth:`FrameBuffer.sample_indices`,
+    ``start_rows`` of each batch among the episodes' first rows."""
 
     _dump_name = "frame_sampler.pt"
 
-    def __init__(self, generator: torch.Generator | None = None):
+    def __init__(self, generator: torch.Generator | None = None, start_rows: int = 0):
         super().__init__()
         self.generator = generator
+        self.start_rows = start_rows
 
     def sample(self, storage: FrameStorage, batch_size: int) -> tuple[torch.Tensor, dict]:
-        return storage.buffer.sample_indices(batch_size, self.generator), {}
+        return storage.buffer.sample_indices(batch_size, self.generator, self.start_rows), {}
 
     def _empty(self) -> None:
         pass
@@ -401,7 +419,8 @@ def _collate_identity(batch):
 
 
 def frame_replay_buffer(buffer: FrameBuffer, *, batch_size: int | None = None,
-                        generator: torch.Generator | None = None, transform=None, keys=None) -> ReplayBuffer:
+                        generator: torch.Generator | None = None, transform=None, keys=None,
+                        start_rows: int = 0) -> ReplayBuffer:
     """A torchrl :class:`~torchrl.data.ReplayBuffer` over ``buffer``: :class:`FrameStorage`,
     :class:`FrameSampler`, :class:`FrameWriter`.
 
@@ -410,7 +429,8 @@ def frame_replay_buffer(buffer: FrameBuffer, *, batch_size: int | None = None,
     "pixels_seq")``, so a :class:`~torchrl_diffil.transforms.DIFFILReward` passed as
     ``transform`` labels each sampled batch with the current models. ``keys``: only those
     entries (no frame copies unless asked for), or :data:`STATE_ROWS`: SAC batches with the
-    buffer's learned rewards (:meth:`FrameBuffer.gather_states`).
+    buffer's learned rewards (:meth:`FrameBuffer.gather_states`). ``start_rows``: that many
+    rows of each batch drawn among the episodes' first rows (:meth:`FrameBuffer.sample_indices`).
 
     Examples:
         >>> import torch
@@ -430,5 +450,6 @@ def frame_replay_buffer(buffer: FrameBuffer, *, batch_size: int | None = None,
         >>> batch["pixels_seq"].shape, batch["next", "pixels_seq"].shape
         (torch.Size([4, 4, 3, 32, 32]), torch.Size([4, 4, 3, 32, 32]))
     """
-    return ReplayBuffer(storage=FrameStorage(buffer, keys), sampler=FrameSampler(generator), writer=FrameWriter(),
+    return ReplayBuffer(storage=FrameStorage(buffer, keys), sampler=FrameSampler(generator, start_rows),
+                        writer=FrameWriter(),
                         transform=transform, batch_size=batch_size, collate_fn=_collate_identity)

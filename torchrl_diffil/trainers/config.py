@@ -316,6 +316,9 @@ def validate(cfg: DIFFILRunConfig) -> DIFFILRunConfig:
             section.check()
         except ValueError as err:
             raise ConfigError(str(err)) from err
+    if section is cfg.diffil and cfg.diffil.start_rows_per_buffer >= s.model_batch_size:
+        _fail("diffil.start_rows_per_buffer", cfg.diffil.start_rows_per_buffer,
+              f"must be below scenario.model_batch_size = {s.model_batch_size} (the rest are drawn uniformly)")
     if not 0.0 < s.alpha < 1.0:
         _fail("scenario.alpha", s.alpha, "must lie in (0, 1)")
     for f in fields(ScenarioConfig):

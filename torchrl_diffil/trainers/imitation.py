@@ -46,6 +46,7 @@ from ..envs import ENV_SPECS, make_env, registered_description, render_revision
 from ..modules.fused import cpu_bf16_supported
 from ..modules.sac import make_sac_actor, make_sac_critic, make_sac_loss
 from ..objectives import BUFFER_NAMES
+from ..objectives.methods import METHODS
 from ..runtime import code_version, machine_info
 from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
 from .config import DIFFILRunConfig, resolve_bf16
@@ -179,15 +180,18 @@ def make_replay_buffers(cfg: DIFFILRunConfig, buffers: dict[str, FrameBuffer], b
     stream (the order of draws is the loop's), diagnostics and recalibration have their own."""
     batches = stream_generator(cfg.seed, "batches")
     tl = buffers["target_learner"]
+    # diffil.start_rows_per_buffer shapes what the models train on; diagnostics stay uniform
+    starts = cfg.diffil.start_rows_per_buffer if METHODS[cfg.method].learner == "diffil" else 0
 
-    def views(stream_gen):
+    def views(stream_gen, start_rows=0):
         if not batch_keys:
             return {}
-        return {n: frame_replay_buffer(buffers[n], keys=batch_keys, generator=stream_gen) for n in BUFFER_NAMES}
+        return {n: frame_replay_buffer(buffers[n], keys=batch_keys, generator=stream_gen, start_rows=start_rows)
+                for n in BUFFER_NAMES}
 
-    return Replay(target_learner=frame_replay_buffer(tl, generator=batches), model=views(batches),
+    return Replay(target_learner=frame_replay_buffer(tl, generator=batches), model=views(batches, starts),
                   diagnostics=views(stream_generator(cfg.seed, "diagnostics")),
-                  recalibration=views(stream_generator(cfg.seed, "recalibration")),
+                  recalibration=views(stream_generator(cfg.seed, "recalibration"), starts),
                   sac=frame_replay_buffer(tl, keys=STATE_ROWS, generator=batches, batch_size=cfg.sac.batch_size))
 
 

@@ -69,6 +69,12 @@ class DIFFILConfig:
     #: fixed reward (the default: the critics' late swings and the learners' collapses went away on
     #: pend-to-cs and cs-to-pend, docs/stability.md); None: they train to the end (the paper)
     freeze_after_epochs: Optional[int] = 50
+    #: not in the paper: rows of each buffer's model batch (and of the reward's BatchNorm
+    #: recalibration batches) drawn among the episodes' first frames (``step_count`` 0) rather
+    #: than uniformly. The authors' model file sets ``batch // 32`` rows of each buffer apart in
+    #: its critic batches (``init_num``) without saying what they are (docs/design.md reads them
+    #: as episode starts); 0: uniform batches (the paper)
+    start_rows_per_buffer: int = 0
 
     def check(self) -> None:
         """Raises ``ValueError`` naming the first invalid key (the run config's validation calls it)."""
@@ -101,6 +107,8 @@ class DIFFILConfig:
             fail("health_grad_every", "must be >= 0 (0 turns the gradient diagnostic off)")
         if self.freeze_after_epochs is not None and self.freeze_after_epochs < 1:
             fail("freeze_after_epochs", "must be >= 1 or null (never frozen)")
+        if self.start_rows_per_buffer < 0:
+            fail("start_rows_per_buffer", "must be >= 0 (0: uniform model batches)")
 
 
 def build_models_and_losses(cfg, image_size: int) -> tuple[DIFFILModels, DIFFILLoss, DIFFILReward]:
