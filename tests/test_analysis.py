@@ -633,3 +633,13 @@ def test_a_run_learned_only_above_midway_to_the_scenarios_target_whatever_its_me
     assert scenario_target("cs-to-pend", "d3il") == pytest.approx(646.81 - 127.35)
     assert (scenario_target("idp-to-ip"), scenario_target("ip-to-idp")) == (950.0, 9000.0)
     assert scenario_target("pend-to-pend") is None
+
+
+def test_the_paper_line_of_a_mujoco_curve_is_on_the_episode_return_scale():
+    from torchrl_diffil.analysis.curves import paper_reference, run_references
+    from torchrl_diffil.analysis.paper import PAPER_RESULTS
+
+    per_step = PAPER_RESULTS["walker-to-cheetah"]["diffil"][0]  # Table 1's MuJoCo numbers are per step
+    assert paper_reference("walker-to-cheetah")["paper DIFF-IL"] == pytest.approx(per_step * 200)
+    assert run_references("cs-to-pend")["paper DIFF-IL"] == PAPER_RESULTS["cs-to-pend"]["diffil"][0]
+    assert paper_reference("pend-to-pend") == {}  # not in Table 1

@@ -8,7 +8,7 @@ from ..objectives import method_label
 from .paper import PAPER_RESULTS
 from .plotting import figure_factory, save_figure
 
-__all__ = ["plot_learning_curve", "target_references", "run_references", "plot_run_learning_curve"]
+__all__ = ["plot_learning_curve", "target_references", "run_references", "paper_reference", "plot_run_learning_curve"]
 
 
 def target_references(scenario: str, scale: float = 1.0) -> dict[str, float]:
@@ -28,14 +28,20 @@ def target_references(scenario: str, scale: float = 1.0) -> dict[str, float]:
     return refs
 
 
+def paper_reference(scenario: str, paper: dict | None = None) -> dict[str, float]:
+    """``{"paper DIFF-IL": value}``: Table 1's DIFF-IL number for ``scenario`` (or of ``paper``, a
+    result JSON's ``paper`` entry) on a curve's episode-return scale (a MuJoCo number is per
+    step: times the episode length); empty when Table 1 has none."""
+    from .results import _scale
+
+    value = (PAPER_RESULTS.get(scenario, {}) if paper is None else paper).get("diffil")
+    return {"paper DIFF-IL": value[0] / _scale(scenario)} if value else {}
+
+
 def run_references(scenario: str) -> dict[str, float]:
     """The reference lines of one run's learning curve: the paper's final DIFF-IL return (when
     Table 1 has the scenario) and :func:`target_references`."""
-    refs = {}
-    paper = PAPER_RESULTS.get(scenario, {}).get("diffil")
-    if paper:
-        refs["paper DIFF-IL"] = paper[0]
-    return {**refs, **target_references(scenario)}
+    return {**paper_reference(scenario), **target_references(scenario)}
 
 
 def plot_learning_curve(metrics: dict, path: str | Path, references: dict | None = None) -> Path:

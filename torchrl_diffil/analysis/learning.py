@@ -81,7 +81,7 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
     from ..data.experts import expert_info
     from ..envs.scenarios import scenario_envs
     from ..trainers.health import health_summary
-    from .curves import plot_learning_curve
+    from .curves import paper_reference, plot_learning_curve
     from .paper import PAPER_RESULTS
 
     m = json.loads((Path(run_dir) / "metrics.json").read_text())
@@ -134,9 +134,7 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
     summary["protocol"] = protocol_record(summary)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(summary, indent=2))
-    if "diffil" in paper:
-        refs = {**refs, "paper DIFF-IL": paper["diffil"][0]}
-    plot_learning_curve(m, out.with_suffix(".png"), refs)
+    plot_learning_curve(m, out.with_suffix(".png"), {**refs, **paper_reference(scenario, paper)})
     return summary
 
 
@@ -413,6 +411,7 @@ def curves_figure(results: list[tuple[str, dict]], scenario: str, out: Path) -> 
     running last-10 mean (thick) and the 10-episode means (◆), with the target's random and
     expert returns and the paper's DIFF-IL number."""
     from ..objectives import method_label
+    from .curves import paper_reference
     from .plotting import figure_factory, save_figure
     from .results import earlier_renderings
 
@@ -430,7 +429,7 @@ def curves_figure(results: list[tuple[str, dict]], scenario: str, out: Path) -> 
         finals = [(x["epoch"], x["eval/final_mean"]) for x in r["per_epoch"] if x.get("eval/final_mean") is not None]
         if finals:
             ax.plot(*zip(*finals), ls="none", marker="D", ms=4, color=f"C{i}")
-        refs = refs or {**r["references"], **({"paper DIFF-IL": r["paper"]["diffil"][0]} if "diffil" in r["paper"] else {})}
+        refs = refs or {**r["references"], **paper_reference(r["scenario"], r["paper"])}
     for j, (label, value) in enumerate(refs.items()):
         ax.axhline(value, ls="--", lw=1, color="0.4" if "random" in label else f"C{len(results) + j}",
                    label=f"{label}: {value:.1f}")
