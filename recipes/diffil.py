@@ -1,11 +1,12 @@
 """DIFF-IL: train a target learner by cross-domain imitation from pixels (paper Algorithm 1),
 or one of the methods it is compared with, in the same harness.
 
-    python recipes/diffil.py                                  # cs-to-pend, quick budget
+    python recipes/diffil.py                                  # idp-to-ip, quick budget
     python recipes/diffil.py scenario=pend-to-cs budget=paper seed=1
     python recipes/diffil.py method=no_frame_label            # an ablation
     python recipes/diffil.py method=d3il                      # a comparison method (d3il, degail, gwil, tpil)
     python recipes/diffil.py method=oracle_sac                # SAC on the true target reward
+    python recipes/diffil.py method=constant_reward           # SAC on a reward of 1 per step
     python recipes/diffil.py resume=true                      # continue a killed run
     python recipes/diffil.py -m seed=0,1,2 scenario=cs-to-pend,pend-to-cs   # a sweep
 

@@ -174,6 +174,8 @@ def test_an_undefined_correlation_is_no_flag():
     assert health_flags({**_healthy_row(), "reward/corr_true": None}, []) == []
     flags = health_flags({**_healthy_row(), "reward/corr_true": None, "reward/std": 0.0}, [])
     assert flags == ["reward constant"]
+    # a reward that is not learned (oracle_sac on ip, the constant_reward control) is constant by design
+    assert health_flags({**_healthy_row(), "reward/corr_true": None, "reward/std": 0.0, "reward/fixed": 1.0}, []) == []
 
 
 def test_critic_diverging_needs_size_and_growth():

@@ -30,7 +30,7 @@ def _cfg(method, out_dir, data_dir, epochs=1, **kw):
 
 
 def test_every_registered_method_has_a_learner():
-    assert set(BASELINE_NAMES) == {"d3il", "degail", "gwil", "tpil", "oracle_sac"}
+    assert set(BASELINE_NAMES) == {"d3il", "degail", "gwil", "tpil", "oracle_sac", "constant_reward"}
     for name, spec in METHODS.items():
         assert spec.learner in LEARNERS, name
         assert learner_class(name) is LEARNERS[spec.learner]
@@ -44,6 +44,23 @@ def test_oracle_rewards_are_the_true_rewards(tmp_path, data_dir):
     row = health(trainer, rewards)
     assert row["reward/corr_true"] == pytest.approx(1.0)
     assert "reward/frac_near_zero" not in row  # no saturation flag for a reward without a learned range
+
+
+def test_the_constant_reward_control_pays_one_on_every_row_and_flags_nothing(tmp_path, data_dir):
+    """The survival-bias control: a reward of 1 whatever the target does, no static dataset; its
+    correlation with the true reward is undefined (a constant), so no health check fires on it."""
+    from torchrl_diffil.trainers.health import health_flags
+    from torchrl_diffil.trainers.learners.oracle import CONSTANT_REWARD
+
+    trainer = build(_cfg("constant_reward", tmp_path / "run", data_dir))
+    assert trainer.buffers.keys() == {"target_learner"}
+    rewards = relabel(trainer)
+    true = trainer.buffers["target_learner"].data["reward"].float().reshape(-1, 1)
+    assert rewards.shape == true.shape and CONSTANT_REWARD > 0
+    assert torch.equal(rewards, torch.full_like(true, CONSTANT_REWARD)) and true.std() > 0
+    row = health(trainer, rewards)
+    assert row["reward/corr_true"] is None and "reward/frac_near_zero" not in row
+    assert health_flags(row, []) == []
 
 
 def test_evaluation_episodes_have_the_budgeted_length(tmp_path, data_dir, monkeypatch):
@@ -125,7 +142,7 @@ def test_a_bad_method_value_fails_validation_naming_the_key(method, key, value):
         validate(cfg)
 
 
-@pytest.mark.parametrize("method", [m for m in BASELINE_NAMES if m != "oracle_sac"])
+@pytest.mark.parametrize("method", [m for m in BASELINE_NAMES if m not in ("oracle_sac", "constant_reward")])
 def test_a_method_section_rejects_an_unknown_key(method):
     from torchrl_diffil.trainers.config import ConfigError
 

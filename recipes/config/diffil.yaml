@@ -12,7 +12,8 @@ defaults:
 
 # method: diffil | no_seq_wgan | no_frame_label | seq_only (ablations; their settings: diffil.*) |
 #   d3il | degail | gwil | tpil (Table 1's comparison methods; their settings: d3il.*, degail.*, gwil.*,
-#   tpil.*) | oracle_sac (SAC on the true target reward: the upper line)
+#   tpil.*) | oracle_sac (SAC on the true target reward: the upper line) | constant_reward (SAC on a
+#   reward of 1 per step: the survival-bias control)
 out_dir: runs/diffil/${scenario.id}/${method}/seed${seed}
 
 hydra:

@@ -25,8 +25,8 @@ class MethodSpec:
         loss_flags: keyword switches of :class:`~torchrl_diffil.objectives.DIFFILLoss` that
             make this method (empty for the full method and for the comparison methods).
         paper_column: the column of the paper's Table 1 that reports it (``None``: not in Table 1).
-        from_pixels: whether its models see the rendered frames (``False``: GWIL and the oracle
-            learn from true states only, so their results do not depend on how an env renders).
+        from_pixels: whether its models see the rendered frames (``False``: GWIL and the two SAC
+            reference lines learn from true states only, so their results do not depend on how an env renders).
     """
 
     name: str
@@ -44,7 +44,7 @@ def _spec(name: str, label: str, learner: str = "diffil", paper_column: str | No
 
 #: DIFF-IL, the component ablations of the paper's §5.4 "Component Evaluation", the
 #: comparison methods of Table 1 (paper Appendix "Other Cross-Domain IL Methods") and SAC on
-#: the true target reward (the oracle line)
+#: the true target reward (the oracle line) and on a constant reward (the survival-bias control)
 METHODS: MappingProxyType = MappingProxyType({s.name: s for s in (
     _spec("diffil", "DIFF-IL", paper_column="DIFF-IL"),
     _spec("no_seq_wgan", "W/O WGAN (Seq.)", use_seq_wgan=False),
@@ -56,6 +56,7 @@ METHODS: MappingProxyType = MappingProxyType({s.name: s for s in (
     _spec("gwil", "GWIL", "gwil", paper_column="GWIL", from_pixels=False),
     _spec("tpil", "TPIL", "tpil", paper_column="TPIL"),
     _spec("oracle_sac", "SAC (true reward)", "oracle_sac", from_pixels=False),
+    _spec("constant_reward", "SAC (constant reward)", "constant_reward", from_pixels=False),
 )})
 
 METHOD_NAMES: tuple[str, ...] = tuple(METHODS)

@@ -193,7 +193,7 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     at_floor = row.get("reward/frac_near_min", 0.0) > SATURATED_SHARE
     if at_floor:
         flags.append(f"reward saturated at ln eps ({row['reward/frac_near_min']:.0%} of B^TL)")
-    if row.get("reward/std") is not None and row["reward/std"] < 1e-6:
+    if row.get("reward/std") is not None and row["reward/std"] < 1e-6 and not row.get("reward/fixed"):
         flags.append("reward constant")
     gap = row.get("labels/max_mode_gap")
     # frozen models (diffil.freeze_after_epochs): no loss reads the training mode any more

@@ -332,6 +332,8 @@ def health_row(learner: ImitationLearner, buffers: dict[str, FrameBuffer], healt
     tl = buffers["target_learner"]
     true = tl.data["reward"]
     row.update(reward_distribution(rewards, true, learner.reward_range))
+    if learner.fixed_reward:
+        row["reward/fixed"] = 1.0  # not learned: a constant one is no failure
     if health_rows and env_steps:
         expert = learner.score_rows(health_rows["target_expert"])
         if expert is not None:  # no per-row reward (GWIL)

@@ -11,17 +11,18 @@ from .d3il import D3ILConfig, D3ILLearner
 from .degail import DeGAILConfig, DeGAILLearner
 from .diffil import build_models_and_losses, DIFFILConfig, DIFFILLearner
 from .gwil import GWILConfig, GWILLearner
-from .oracle import OracleSACLearner
+from .oracle import ConstantRewardLearner, OracleSACLearner
 from .tpil import TPILConfig, TPILLearner
 
 __all__ = ["ImitationLearner", "LossCheck", "step_optimizers", "learner_class", "LEARNERS", "build_models_and_losses",
-           "DIFFILLearner", "OracleSACLearner", "TPILLearner", "DeGAILLearner", "D3ILLearner", "GWILLearner",
+           "DIFFILLearner", "OracleSACLearner", "ConstantRewardLearner", "TPILLearner", "DeGAILLearner", "D3ILLearner", "GWILLearner",
            "DIFFILConfig", "TPILConfig", "DeGAILConfig", "D3ILConfig", "GWILConfig"]
 
 #: learner family (``MethodSpec.learner``) -> class
 LEARNERS = {
     "diffil": DIFFILLearner,
     "oracle_sac": OracleSACLearner,
+    "constant_reward": ConstantRewardLearner,
     "tpil": TPILLearner,
     "degail": DeGAILLearner,
     "d3il": D3ILLearner,

@@ -50,6 +50,8 @@ class ImitationLearner:
             takes no model steps and the trainer samples nothing for it.
         reward_range: the bounds ``(low, high)`` of a bounded learned reward (for the "saturated"
             health flags), or ``None``.
+        fixed_reward: the reward is not learned (the true reward, the constant control), so a
+            constant one is no failure of the run (ip's true reward is its alive bonus).
         reward: the method's per-row reward ``Transform`` (as a replay buffer applies it), or
             ``None`` when its reward is not a function of one row (GWIL's couples whole episodes).
         modules: every network of the method in one module (checkpointed as ``models``).
@@ -58,6 +60,7 @@ class ImitationLearner:
     static_buffers: tuple[str, ...] = ("source_expert", "source_random", "target_random")
     batch_keys: tuple[str, ...] = ()
     reward_range: tuple[float, float] | None = None
+    fixed_reward: bool = False
     reward = None
     device = torch.device("cpu")
     #: the model phase has nothing left to train (e.g. ``diffil.freeze_after_epochs``): it is skipped
