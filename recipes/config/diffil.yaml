@@ -5,7 +5,7 @@
 # file sets only what differs from it. `python recipes/diffil.py --cfg job` prints the whole config.
 defaults:
   - diffil_schema
-  - scenario: idp-to-ip   # learns within the quick budget: the main job (docs/learning/runs.md)
+  - scenario: idp-to-ip   # balances within the quick budget (the pipeline and SAC, not imitation: docs/learning/runs.md)
   - budget: quick
   - _self_
   - override hydra/job_logging: stdout
