@@ -168,6 +168,27 @@ def test_random_target_behaviour_paid_like_the_expert_is_a_warning():
     assert health_flags({**tiny, "reward/random_per_step": 5e-4}, []) == []
 
 
+def test_a_learner_paid_like_the_expert_without_progress_for_ten_epochs_is_a_warning():
+    """cheetah-to-walker seed 0, epochs 101-200: the learner, crouched near its start, was paid 1.39
+    per step against the walker expert's 1.89 at ~5 % of its true progress; a learner still
+    moving up (walker-to-cheetah, 0.96 vs 1.12 at 47 %) or a stall shorter than the window is not."""
+    from torchrl_diffil.trainers.health import CRITIC_WINDOW
+
+    stalled = {**_healthy_row(), "reward/learner_per_step": 1.39, "reward/expert_per_step": 1.89,
+               "reward/true_progress": 0.05}
+    history = [stalled] * (CRITIC_WINDOW - 1)
+    flags = health_flags(stalled, history)
+    assert [f.split(" (")[0] for f in flags] == ["reward pays a stalled learner"] and not is_failure(flags[0])
+    assert "1.39/step vs target expert 1.89" in flags[0] and "at most 5%" in flags[0]
+    assert health_flags(stalled, history[1:]) == []  # nine epochs: not yet
+    moving = {**stalled, "reward/true_progress": 0.47}
+    assert health_flags(stalled, [moving] + history[1:]) == []  # progress within the window
+    assert health_flags({**stalled, "reward/learner_per_step": 0.9}, history) == []  # under half the expert's
+    # a learner paid above the expert is "reward exploited", which says it already
+    over = {**stalled, "reward/learner_per_step": 2.0}
+    assert [f.split(" (")[0] for f in health_flags(over, [over] * (CRITIC_WINDOW - 1))] == ["reward exploited"]
+
+
 def test_an_undefined_correlation_is_no_flag():
     """A constant true reward (ip's alive bonus) has no correlation to report; a constant learned
     reward is its own failure."""

@@ -155,6 +155,15 @@ def eval_progress(row: dict) -> float | None:
     return (ret - lo) / (hi - lo)
 
 
+def _pays_stalled_learner(row: dict) -> bool:
+    """Whether one epoch's learner earns over :data:`RANDOM_SHARE` of the target expert's
+    (positive) learned reward while its true progress is below :data:`COLLAPSE_PROGRESS`."""
+    learner, expert, progress = (row.get(f"reward/{k}") for k in
+                                 ("learner_per_step", "expert_per_step", "true_progress"))
+    return None not in (learner, expert, progress) and expert > 0 \
+        and learner > max(RANDOM_SHARE * expert, REWARD_NEAR_ZERO) and progress < COLLAPSE_PROGRESS
+
+
 def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     """Named problems of one epoch's diagnostics (``row``) given the epochs before it.
 
@@ -165,7 +174,10 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     rewarded above the target expert while far below it in true reward
     (:func:`reward_exploitation`: "reward exploited"). Warnings: a gradient penalty far above its target ("critic unconstrained"), a
     reward uncorrelated with the true reward, random target behaviour (``B^TR`` rows) rewarded
-    like the target expert's ("reward pays random behaviour"), a learner whose true progress
+    like the target expert's ("reward pays random behaviour"), a learner paid over half the target
+    expert's learned reward on each of the last :data:`CRITIC_WINDOW` epochs while its true progress
+    stayed near random ("reward pays a stalled learner": a milder exploit, e.g. a learner paid
+    for holding one pose), a learner whose true progress
     fell from at least halfway to the target expert to near random within the last epochs
     ("learner collapsed": the policy side, e.g. a SAC collapse, when the reward stays
     correlated with the true reward; where evaluated, the evaluation of this epoch and the last
@@ -213,6 +225,12 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
             paid_random > max(RANDOM_SHARE * expert, REWARD_NEAR_ZERO) if expert > 0
             else paid_random > expert + REWARD_NEAR_ZERO):
         flags.append(f"reward pays random behaviour (B^TR {paid_random:.3g}/step vs target expert {expert:.3g})")
+    recent = [*history[-(CRITIC_WINDOW - 1):], row]
+    exploited = any(f.startswith("reward exploited") for f in flags)  # the stronger flag says it already
+    if not exploited and len(recent) == CRITIC_WINDOW and all(_pays_stalled_learner(r) for r in recent):
+        flags.append(f"reward pays a stalled learner (learner {learner:.3g}/step vs target expert {expert:.3g}, "
+                     f"at most {max(r['reward/true_progress'] for r in recent):.0%} of the expert's true "
+                     f"reward for {CRITIC_WINDOW} epochs)")
     best = [h.get("reward/true_progress") for h in history[-CRITIC_WINDOW:]]
     best = max((b for b in best if b is not None), default=None)
     # the policy too, where evaluated: this epoch's and the last one's evaluation near random (a
