@@ -171,7 +171,7 @@ def test_random_target_behaviour_paid_like_the_expert_is_a_warning():
 def test_a_learner_paid_like_the_expert_without_progress_for_ten_epochs_is_a_warning():
     """cheetah-to-walker seed 0, epochs 101-200: the learner, crouched near its start, was paid 1.39
     per step against the walker expert's 1.89 at ~5 % of its true progress; a learner still
-    moving up (walker-to-cheetah, 0.96 vs 1.12 at 47 %) or a stall shorter than the window is not."""
+    moving up (walker-to-cheetah, 0.99 vs 1.12 at 47 %) or a stall shorter than the window is not."""
     from torchrl_diffil.trainers.health import CRITIC_WINDOW
 
     stalled = {**_healthy_row(), "reward/learner_per_step": 1.39, "reward/expert_per_step": 1.89,
