@@ -155,11 +155,16 @@ def eval_progress(row: dict) -> float | None:
     return (ret - lo) / (hi - lo)
 
 
+def _learner_expert_progress(row: dict) -> tuple:
+    """A row's learned reward per step of the learner and of the target expert, and the learner's
+    true progress (:func:`reward_exploitation`'s keys; ``None`` where absent)."""
+    return tuple(row.get(f"reward/{k}") for k in ("learner_per_step", "expert_per_step", "true_progress"))
+
+
 def _pays_stalled_learner(row: dict) -> bool:
     """Whether one epoch's learner earns over :data:`RANDOM_SHARE` of the target expert's
     (positive) learned reward while its true progress is below :data:`COLLAPSE_PROGRESS`."""
-    learner, expert, progress = (row.get(f"reward/{k}") for k in
-                                 ("learner_per_step", "expert_per_step", "true_progress"))
+    learner, expert, progress = _learner_expert_progress(row)
     return None not in (learner, expert, progress) and expert > 0 \
         and learner > max(RANDOM_SHARE * expert, REWARD_NEAR_ZERO) and progress < COLLAPSE_PROGRESS
 
@@ -211,8 +216,7 @@ def health_flags(row: dict, history: Sequence[dict]) -> list[str]:
     # frozen models (diffil.freeze_after_epochs): no loss reads the training mode any more
     if gap is not None and gap > MODE_GAP_LIMIT and not row.get("diffil/frozen"):
         flags.append(f"label modes disagree (gap {gap:.2f})")
-    learner, expert, progress = (row.get(f"reward/{k}") for k in
-                                 ("learner_per_step", "expert_per_step", "true_progress"))
+    learner, expert, progress = _learner_expert_progress(row)
     # above the expert by more than the "near 0" level: two rewards both ~0 are saturation, flagged
     # above, and so is a learner at a signed reward's floor (ln eps), where differences are noise
     if None not in (learner, expert, progress) and learner > expert + REWARD_NEAR_ZERO \
