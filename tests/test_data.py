@@ -419,3 +419,37 @@ def test_installing_a_weaker_expert_keeps_the_installed_one_unless_replace(tmp_p
     mod.main([*args, "--replace"])
     assert json.loads((experts / "cs.json").read_text())["expert_return_mean"] < 1e9
     assert (experts / "cs.pt").read_bytes() == (EXPERTS_DIR / "cs.pt").read_bytes()
+
+
+def test_a_target_without_an_expert_has_a_shipped_random_reference(tmp_path, monkeypatch):
+    """acrobot ships no expert but its random policy's return (a result's "learned" bar, a curve's
+    line); an env with an expert reads it from the expert's record, and ``--random-only`` refuses
+    to write a second one for it."""
+    import importlib.util
+    from pathlib import Path
+
+    from torchrl_diffil.analysis.curves import target_references
+    from torchrl_diffil.data.experts import random_reference
+    from torchrl_diffil.runtime import RECIPE_ENVIRON
+
+    acrobot = random_reference("acrobot")
+    assert acrobot["episode_length"] == 1000 and acrobot["eval_episodes"] == 10
+    assert 0 <= acrobot["random_return_mean"] < 100  # swing-up reward is ~0 away from upright
+    assert random_reference("cs")["random_return_mean"] == expert_info("cs")["random_return_mean"]
+    refs = target_references("pend-to-acrobot")
+    assert refs == {"target random policy": acrobot["random_return_mean"]}  # and no expert line
+
+    for name, value in RECIPE_ENVIRON.items():
+        monkeypatch.setenv(name, os.environ.get(name, value))
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("install_expert", root / "recipes" / "install_expert.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod, "RANDOM_REFERENCES", tmp_path / "random")
+    with pytest.raises(SystemExit, match="an expert is found"):
+        mod.main(["--env", "cs", "--random-only", "--episodes", "1"])
+    assert not (tmp_path / "random").exists()
+    mod.main(["--env", "acrobot", "--random-only", "--episodes", "2"])
+    written = json.loads((tmp_path / "random" / "acrobot.json").read_text())
+    assert written["eval_episodes"] == 2 and written["episode_length"] == 1000
+    assert written["random_return_mean"] >= 0

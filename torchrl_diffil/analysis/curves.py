@@ -13,18 +13,20 @@ __all__ = ["plot_learning_curve", "target_references", "run_references", "paper_
 
 def target_references(scenario: str, scale: float = 1.0) -> dict[str, float]:
     """``{label: return}`` of the shipped target expert and of the target's random policy
-    (times ``scale``); empty when no expert ships for the target."""
-    from ..data.experts import expert_info
+    (times ``scale``; :func:`~torchrl_diffil.data.experts.random_reference`, also for a target
+    that ships no expert); empty when neither is known."""
+    from ..data.experts import expert_info, random_reference
 
-    try:
-        info = expert_info(scenario_envs(scenario)[1])
-    except FileNotFoundError:
-        return {}
+    target = scenario_envs(scenario)[1]
     refs = {}
+    try:
+        info = expert_info(target)
+    except FileNotFoundError:
+        info = {}
     if info.get("expert_return_mean") is not None:
         refs[f"target expert ({info.get('kind', 'shipped')})"] = info["expert_return_mean"] * scale
-    if info.get("random_return_mean") is not None:
-        refs["target random policy"] = info["random_return_mean"] * scale
+    if (random := random_reference(target)) is not None:
+        refs["target random policy"] = random["random_return_mean"] * scale
     return refs
 
 

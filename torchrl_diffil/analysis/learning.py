@@ -78,7 +78,7 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
     ``same_as``: :func:`check_same_as`'s record, to report a view copy's run as a paper scenario's.
     ``machine``: what the run was timed on when its ``metrics.json`` does not record it (runs from
     before its ``segments``: the summarizing machine, the same when summarized as it runs)."""
-    from ..data.experts import expert_info
+    from ..data.experts import expert_info, random_reference
     from ..envs.scenarios import scenario_envs
     from ..trainers.health import health_summary
     from .curves import paper_reference, plot_learning_curve
@@ -90,10 +90,13 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
     target = scenario_envs(scenario)[1]
     refs = {}
     try:
-        info = expert_info(target)
-        refs = {"target expert": info["expert_return_mean"], "target random policy": info["random_return_mean"]}
+        expert = expert_info(target).get("expert_return_mean")
     except FileNotFoundError:
-        pass
+        expert = None
+    if expert is not None:
+        refs["target expert"] = expert
+    if (random := random_reference(target)) is not None:
+        refs["target random policy"] = random["random_return_mean"]
     paper = PAPER_RESULTS.get(scenario, {})  # none for the same-domain sanity scenarios
     render_revisions = m.get("render_revisions", {})
     if same_as:  # the run is reported as the paper scenario's, at its envs' current renderings
@@ -259,7 +262,7 @@ def runs_table(results: list[tuple[str, dict]]) -> str:
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, r in results:
         refs, paper = r["references"], r["paper"]
-        ref = f"{refs.get('target random policy', float('nan')):.1f} / {refs.get('target expert', float('nan')):.1f}"
+        ref = " / ".join("—" if refs.get(k) is None else f"{refs[k]:.1f}" for k in ("target random policy", "target expert"))
         fe = r.get("final_eval")
         final = f"{fe['mean']:.1f} ({fe['epoch']})" if fe else "–"
         # runs from before the health diagnostics have no health summary

@@ -10,6 +10,12 @@ budget (DMC pendulum swing-up, a sparse-reward exploration failure:
 docs/measurements.md#source-experts), the expert is a scripted controller that
 does; its JSON says so.
 
+A target env that ships no expert (acrobot: the paper uses it only as a target) can still ship
+its random policy's return, the reference a run's "learned" bar and curve need:
+``torchrl_diffil/experts/random/<env_id>.json`` (:data:`RANDOM_REFERENCES`, written by
+``recipes/install_expert.py --random-only``). :func:`random_reference` reads an env's from its
+expert's record first, so each env's random return has one home.
+
 The markdown table of the shipped experts is rendered by
 :func:`torchrl_diffil.analysis.paper.expert_table`.
 
@@ -46,9 +52,12 @@ from ..modules.sac import DirectPolicy, deterministic_policy, make_sac_actor
 from .serialization import safe_load
 
 __all__ = ["EXPERTS_DIR", "EXPERTS_VARIABLE", "PendulumSwingUp", "load_expert", "load_expert_actor", "expert_info",
-           "expert_fingerprint", "expert_weights"]
+           "expert_fingerprint", "expert_weights", "RANDOM_REFERENCES", "random_reference"]
 
 EXPERTS_DIR = Path(__file__).resolve().parent.parent / "experts"
+
+#: random-policy returns of target envs that ship no expert, ``<env_id>.json`` (see the module docstring)
+RANDOM_REFERENCES = EXPERTS_DIR / "random"
 
 #: a directory of experts outside the package (see the module docstring)
 EXPERTS_VARIABLE = "TORCHRL_DIFFIL_EXPERTS"
@@ -143,6 +152,23 @@ def expert_info(env_id: str) -> dict:
     with ``kind``, ``weights`` (the path) and ``source`` (``"registered"`` or
     ``"TORCHRL_DIFFIL_EXPERTS"``). A clear ``FileNotFoundError`` when there is none."""
     return _find(env_id)[0]
+
+
+def random_reference(env_id: str) -> dict | None:
+    """``{"random_return_mean", "random_return_std", "eval_episodes", "episode_length", ...}`` of
+    a uniform random policy on ``env_id``: its expert's record when an expert is found (the
+    fields :func:`expert_info` returns), else its :data:`RANDOM_REFERENCES` entry; ``None`` when
+    neither has one."""
+    try:
+        info = expert_info(env_id)
+    except FileNotFoundError:
+        info = None
+    if info is not None and info.get("random_return_mean") is not None:
+        return info
+    record = RANDOM_REFERENCES / f"{check_env_id(env_id)}.json"
+    if info is None and record.is_file():
+        return json.loads(record.read_text())
+    return None
 
 
 def expert_weights(env_id: str) -> Path | None:
