@@ -90,7 +90,8 @@ def train(run) -> dict:
         with timer("health"):
             row.update(il.health_row(run.learner, run.buffers, run.health_rows, run.replay.diagnostics, rewards,
                                      batch_size=s.model_batch_size, device=run.device, epoch=run.epoch + 1,
-                                     newest=b.env_steps_per_epoch, env_steps=run.env_steps))
+                                     newest=b.env_steps_per_epoch, env_steps=run.env_steps,
+                                     horizon=il.eval_horizon(cfg)))
         with timer("rl"):  # SAC on the true target states and the learned reward
             torch.set_num_threads(cfg.threads_rl)
             logs = [il.sac_update(run.sac, run.replay.sac.sample(), check, run.device) for _ in range(s.rl_train_num)]

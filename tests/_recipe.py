@@ -45,7 +45,8 @@ def relabel(run):
 def health(run, rewards):
     return il.health_row(run.learner, run.buffers, run.health_rows, run.replay.diagnostics, rewards,
                          batch_size=run.cfg.scenario.model_batch_size, device=run.device, epoch=run.epoch + 1,
-                         newest=run.cfg.budget.env_steps_per_epoch, env_steps=run.env_steps)
+                         newest=run.cfg.budget.env_steps_per_epoch, env_steps=run.env_steps,
+                         horizon=il.eval_horizon(run.cfg))
 
 
 def evaluate(run):

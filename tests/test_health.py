@@ -410,3 +410,50 @@ def test_a_target_without_a_shipped_expert_runs_with_the_expert_checks_off(tmp_p
     cfg = tiny_config(tmp_path, data_dir, scenario=dict(id="pend-to-acrobot", source="pend", target="acrobot"))
     with pytest.warns(UserWarning, match="no expert shipped for the target 'acrobot'.*checks are off"):
         assert il.make_health_rows(cfg, {"target_random": FrameBuffer(capacity=1)}) == {}
+
+
+def test_true_reward_per_step_counts_the_steps_a_terminated_episode_did_not_live_to():
+    """ip pays 1 per step alive: per row every episode looks alike; per step of the horizon an
+    episode that fell after 3 steps earns 3/10, as its return over a 10-step evaluation would."""
+    from torchrl_diffil.trainers.health import true_reward_per_step
+
+    reward = torch.ones(5)
+    terminated = torch.tensor([0, 0, 1, 0, 0])  # a 3-step episode that fell, then 2 rows of one still alive
+    step_count = torch.tensor([0, 1, 2, 0, 1])
+    assert true_reward_per_step(reward, terminated, step_count, 10) == pytest.approx(5 / (5 + 7))
+    assert true_reward_per_step(reward, terminated, step_count) == pytest.approx(1.0)  # no horizon: the rows' mean
+    # nothing terminated (the DMC targets): the rows' mean whatever the horizon
+    assert true_reward_per_step(torch.tensor([0.5, 0.1]), torch.zeros(2), torch.tensor([0, 1]), 1000) == \
+        pytest.approx(0.3)
+
+
+def test_a_survival_targets_collapse_is_flagged_on_the_horizons_scale():
+    """idp-to-ip seed 0, epochs 86-88 after the freeze: the evaluations fell from 1000 to 7 and 41
+    of 1000 steps with no flag, since per row ip pays 1 to every policy (random, expert and learner
+    alike: no scale). Per step of the 1000-step horizon (ip's random rows ~0.006, the expert 1.0)
+    the fall is a collapse; and the fixed reward, which paid the ip expert 0.0 per step, paid the
+    fallen episodes 0.008: exploited too."""
+    from torchrl_diffil.trainers.health import true_reward_per_step
+
+    H = 1000
+
+    def per_step(lengths):  # rows of episodes of these lengths, each shorter than H ended by a fall
+        steps = torch.cat([torch.arange(n) for n in lengths])
+        term = torch.cat([(torch.arange(n) == n - 1) & (n < H) for n in lengths])
+        return true_reward_per_step(torch.ones(len(steps)), term, steps, H)
+
+    random_rows = per_step([6, 8, 5, 7])
+    assert random_rows == pytest.approx(26 / 4000)
+    ones = torch.ones(4)
+    rows = []
+    for paid, lengths, ret in ((0.39, [1000], 1000.0), (0.386, [1000], 7.0), (0.008, [7, 41, 40, 42], 41.0)):
+        out = reward_exploitation(paid * ones, per_step(lengths), 0.0 * ones, 1.0, random_rows)
+        rows.append({**_healthy_row(), **out, "eval/return_per_step": ret / H})
+    assert rows[0]["reward/true_progress"] == pytest.approx(1.0)
+    assert rows[2]["reward/true_progress"] < 0.15
+    assert health_flags(rows[0], []) == [] and health_flags(rows[1], rows[:1]) == []  # one fallen evaluation
+    flags = health_flags(rows[2], rows[:2])
+    assert sorted(f.split(" (")[0] for f in flags) == ["learner collapsed", "reward exploited"]
+    # per row, as before: no scale, no flag
+    flat = reward_exploitation(0.008 * ones, ones, 0.0 * ones, ones, 1.0)
+    assert flat["reward/true_progress"] is None and health_flags({**_healthy_row(), **flat}, rows[:2]) == []

@@ -23,6 +23,7 @@ import torch
 __all__ = [
     "reward_distribution",
     "reward_exploitation",
+    "true_reward_per_step",
     "health_flags",
     "health_summary",
     "is_failure",
@@ -111,8 +112,24 @@ def reward_distribution(rewards: torch.Tensor, true_rewards: torch.Tensor | None
     return out
 
 
-def reward_exploitation(learned_learner: torch.Tensor, true_learner: torch.Tensor, learned_expert: torch.Tensor,
-                        true_expert: torch.Tensor, true_random: float,
+def true_reward_per_step(reward: torch.Tensor, terminated: torch.Tensor, step_count: torch.Tensor,
+                         horizon: int | None = None) -> float:
+    """Rows' true reward per step of a ``horizon``-step episode: their rewards' sum over the rows
+    plus, for each episode that terminated before ``horizon`` steps, the steps it did not live to
+    (at reward 0). On a target whose episode ends on failure (ip, idp: 1 per step alive) a short
+    episode then scores below a long one, as its return does (``eval/return_per_step`` is the
+    return over the evaluation's horizon); where no episode terminates, or ``horizon`` is
+    ``None``, it is the rows' mean. ``terminated``: the row's transition ended its episode;
+    ``step_count``: 0 at reset."""
+    missing = torch.zeros((), dtype=torch.float64)
+    if horizon is not None:
+        term = terminated.reshape(-1).bool()
+        missing = (horizon - step_count.reshape(-1)[term].double() - 1).clamp_min(0).sum()
+    return float(reward.double().sum() / (reward.numel() + missing))
+
+
+def reward_exploitation(learned_learner: torch.Tensor, true_learner: float, learned_expert: torch.Tensor,
+                        true_expert: float, true_random: float,
                         learned_random: torch.Tensor | None = None) -> dict:
     """Does the learned reward rank the learner above the target task's own expert while the
     true reward ranks it far below? (Evaluation only: the target expert's rows and every true
@@ -120,13 +137,14 @@ def reward_exploitation(learned_learner: torch.Tensor, true_learner: torch.Tenso
 
     ``reward/learner_per_step`` and ``reward/expert_per_step``: mean learned reward of the
     learner's newest ``B^TL`` rows and of the target expert's rows; ``reward/true_progress``:
-    where the learner's mean true reward per step lies between ``B^TR``'s (``true_random``, 0)
-    and the expert's (1). A healthy reward cannot be raised above the expert's by behaviour the
+    where the learner's true reward per step (``true_learner``) lies between ``B^TR``'s
+    (``true_random``, 0) and the expert's (``true_expert``, 1), each per step of its episodes'
+    horizon (:func:`true_reward_per_step`; a tensor of per-row rewards is read as its mean). A healthy reward cannot be raised above the expert's by behaviour the
     true reward scores low; ``docs/stability.md`` shows the pend-to-cs runs this separates.
     ``reward/random_per_step`` (when ``learned_random``, the learned reward of ``B^TR`` rows, is
     given): the mean reward random target behaviour earns, for "reward pays random behaviour".
     """
-    t_l, t_e = float(true_learner.double().mean()), float(true_expert.double().mean())
+    t_l, t_e = (float(torch.as_tensor(t).double().mean()) for t in (true_learner, true_expert))
     span = t_e - true_random
     out = {
         "reward/learner_per_step": float(learned_learner.double().mean()),

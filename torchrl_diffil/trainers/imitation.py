@@ -51,14 +51,15 @@ from ..runtime import code_version, machine_info
 from .common import adam, atomic_save, evaluate_policy, rng_state, safe_load, seed_everything, set_rng_state
 from .config import DIFFILRunConfig, resolve_bf16
 from .flops import model_step_flops
-from .health import health_flags, health_summary, is_failure, reward_distribution, reward_exploitation
+from .health import (health_flags, health_summary, is_failure, reward_distribution, reward_exploitation,
+                     true_reward_per_step)
 from .learners import ImitationLearner, LossCheck, learner_class
 from .seeds import stream_generator, stream_seed
 
 __all__ = ["NonFiniteError", "load_static_datasets", "run_image_size", "make_buffers", "make_health_rows",
            "Replay", "make_replay_buffers", "make_learner", "make_envs", "SAC", "make_sac", "make_collector",
            "fill_target_learner", "model_batch", "model_phase", "relabel", "health_row", "sac_update", "collect",
-           "evaluate", "finish_row", "PhaseTimer", "finite_check", "ImitationRun", "checkpoint_segments",
+           "evaluate", "eval_horizon", "finish_row", "PhaseTimer", "finite_check", "ImitationRun", "checkpoint_segments",
            "render_revisions", "env_descriptions", "peak_rss_mib"]
 
 
@@ -320,13 +321,15 @@ def relabel(learner: ImitationLearner, buffers: dict[str, FrameBuffer], recalibr
 
 def health_row(learner: ImitationLearner, buffers: dict[str, FrameBuffer], health_rows: dict[str, FrameBuffer],
                diagnostics: dict[str, ReplayBuffer], rewards: torch.Tensor, *, batch_size: int, device: torch.device,
-               epoch: int, newest: int, env_steps: int) -> dict:
+               epoch: int, newest: int, env_steps: int, horizon: int | None = None) -> dict:
     """This epoch's diagnostics (:mod:`~torchrl_diffil.trainers.health`): the learner's own on a
     fresh diagnostic batch (for DIFF-IL: label means in both BatchNorm modes, every
     ``diffil.health_grad_every`` epochs the gradient each loss term sends into the encoder), the
     ``B^TL`` reward distribution and its correlation with the stored true reward, and, once
     the learner has collected (``env_steps``), the learned reward of its ``newest`` rows against
-    the target expert's and ``B^TR``'s (:func:`~torchrl_diffil.trainers.health.reward_exploitation`)."""
+    the target expert's and ``B^TR``'s (:func:`~torchrl_diffil.trainers.health.reward_exploitation`), each
+    one's true reward per step of a ``horizon``-step episode (:func:`eval_horizon`: an early
+    termination's missing steps count 0, so the scale agrees with ``eval/return_per_step``)."""
     batch = model_batch(diagnostics, batch_size, device) if diagnostics else None
     row = learner.diagnostics(batch, epoch)
     tl = buffers["target_learner"]
@@ -339,10 +342,23 @@ def health_row(learner: ImitationLearner, buffers: dict[str, FrameBuffer], healt
         if expert is not None:  # no per-row reward (GWIL)
             rows = tl.newest_rows(newest)
             row.update(reward_exploitation(
-                rewards[rows.to(rewards.device)], true[rows], expert, health_rows["target_expert"].data["reward"],
-                float(buffers["target_random"].data["reward"].double().mean()),
+                rewards[rows.to(rewards.device)], _true_per_step(tl, horizon, rows), expert,
+                _true_per_step(health_rows["target_expert"], horizon), _true_per_step(buffers["target_random"], horizon),
                 learned_random=learner.score_rows(health_rows["target_random"])))
     return row
+
+
+def _true_per_step(buffer: FrameBuffer, horizon: int | None, rows: torch.Tensor | None = None) -> float:
+    """A buffer's (or its ``rows``') true reward per step of a ``horizon``-step episode, an early
+    termination's missing steps counted at 0 (:func:`~torchrl_diffil.trainers.health.true_reward_per_step`)."""
+    data = buffer.data
+    cols = [data[k] if rows is None else data[k][rows] for k in ("reward", "terminated", "step_count")]
+    return true_reward_per_step(*cols, horizon)
+
+
+def eval_horizon(cfg) -> int:
+    """Steps of an evaluation episode: ``budget.eval_episode_steps``, or the target's whole episode."""
+    return cfg.budget.eval_episode_steps or ENV_SPECS[cfg.scenario.target].expert_episode_length
 
 
 SAC_LOGGED = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
@@ -380,7 +396,7 @@ def evaluate(cfg: DIFFILRunConfig, eval_env, actor, epoch: int, eval_returns: li
     every ``budget.final_eval_every`` epochs and at the last one. Returns the row's ``eval/*``
     entries and, when the final evaluation ran, its record (epoch, returns, mean)."""
     b = cfg.budget
-    H = b.eval_episode_steps or ENV_SPECS[cfg.scenario.target].expert_episode_length
+    H = eval_horizon(cfg)
     # seeded from the epoch: a resumed run evaluates from the same starts as an unbroken one
     eval_env.set_seed(stream_seed(cfg.seed, "eval_env", epoch))
     out, final = {}, None
