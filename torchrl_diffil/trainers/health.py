@@ -139,8 +139,9 @@ def reward_exploitation(learned_learner: torch.Tensor, true_learner: float, lear
     learner's newest ``B^TL`` rows and of the target expert's rows; ``reward/true_progress``:
     where the learner's true reward per step (``true_learner``) lies between ``B^TR``'s
     (``true_random``, 0) and the expert's (``true_expert``, 1), each per step of its episodes'
-    horizon (:func:`true_reward_per_step`; a tensor of per-row rewards is read as its mean). A healthy reward cannot be raised above the expert's by behaviour the
-    true reward scores low; ``docs/stability.md`` shows the pend-to-cs runs this separates.
+    horizon (:func:`true_reward_per_step`; a tensor of per-row rewards is read as its mean). A
+    healthy reward cannot be raised above the expert's by behaviour the true reward scores low;
+    ``docs/stability.md`` shows the pend-to-cs runs this separates.
     ``reward/random_per_step`` (when ``learned_random``, the learned reward of ``B^TR`` rows, is
     given): the mean reward random target behaviour earns, for "reward pays random behaviour".
     """
