@@ -8,26 +8,41 @@ from ..objectives import method_label
 from .paper import PAPER_RESULTS
 from .plotting import figure_factory, save_figure
 
-__all__ = ["plot_learning_curve", "target_references", "run_references", "paper_reference", "plot_run_learning_curve"]
+__all__ = ["plot_learning_curve", "target_returns", "target_references", "run_references", "paper_reference", "plot_run_learning_curve"]
 
 
-def target_references(scenario: str, scale: float = 1.0) -> dict[str, float]:
-    """``{label: return}`` of the shipped target expert and of the target's random policy
-    (times ``scale``; :func:`~torchrl_diffil.data.experts.random_reference`, also for a target
-    that ships no expert); empty when neither is known."""
+def _target_records(scenario: str) -> tuple[dict, dict | None]:
+    """The scenario's target expert's record (``{}`` when none ships) and its random policy's
+    (:func:`~torchrl_diffil.data.experts.random_reference`, also for a target without an expert)."""
     from ..data.experts import expert_info, random_reference
 
     target = scenario_envs(scenario)[1]
-    refs = {}
     try:
         info = expert_info(target)
     except FileNotFoundError:
         info = {}
+    return info, random_reference(target)
+
+
+def target_returns(scenario: str) -> dict[str, float]:
+    """``{"target expert": return, "target random policy": return}``, those known: a result's
+    ``references``."""
+    info, random = _target_records(scenario)
+    refs = {}
     if info.get("expert_return_mean") is not None:
-        refs[f"target expert ({info.get('kind', 'shipped')})"] = info["expert_return_mean"] * scale
-    if (random := random_reference(target)) is not None:
-        refs["target random policy"] = random["random_return_mean"] * scale
+        refs["target expert"] = info["expert_return_mean"]
+    if random is not None:
+        refs["target random policy"] = random["random_return_mean"]
     return refs
+
+
+def target_references(scenario: str, scale: float = 1.0) -> dict[str, float]:
+    """``{label: return}`` of the shipped target expert and of the target's random policy
+    (times ``scale``; :func:`target_returns`), the expert labelled with its kind; empty when
+    neither is known."""
+    info, _ = _target_records(scenario)
+    return {(f"{k} ({info.get('kind', 'shipped')})" if k == "target expert" else k): v * scale
+            for k, v in target_returns(scenario).items()}
 
 
 def paper_reference(scenario: str, paper: dict | None = None) -> dict[str, float]:

@@ -78,25 +78,14 @@ def summarize_run(run_dir: Path, out: Path, *, tag: str = "", stopped: str | Non
     ``same_as``: :func:`check_same_as`'s record, to report a view copy's run as a paper scenario's.
     ``machine``: what the run was timed on when its ``metrics.json`` does not record it (runs from
     before its ``segments``: the summarizing machine, the same when summarized as it runs)."""
-    from ..data.experts import expert_info, random_reference
-    from ..envs.scenarios import scenario_envs
     from ..trainers.health import health_summary
-    from .curves import paper_reference, plot_learning_curve
+    from .curves import paper_reference, plot_learning_curve, target_returns
     from .paper import PAPER_RESULTS
 
     m = json.loads((Path(run_dir) / "metrics.json").read_text())
     method = m["config"].get("method", m.get("method", "diffil"))
     scenario = same_as["scenario"] if same_as else m["config"]["scenario"]["id"]
-    target = scenario_envs(scenario)[1]
-    refs = {}
-    try:
-        expert = expert_info(target).get("expert_return_mean")
-    except FileNotFoundError:
-        expert = None
-    if expert is not None:
-        refs["target expert"] = expert
-    if (random := random_reference(target)) is not None:
-        refs["target random policy"] = random["random_return_mean"]
+    refs = target_returns(scenario)
     paper = PAPER_RESULTS.get(scenario, {})  # none for the same-domain sanity scenarios
     render_revisions = m.get("render_revisions", {})
     if same_as:  # the run is reported as the paper scenario's, at its envs' current renderings
