@@ -283,6 +283,23 @@ def test_time_labels_enter_the_frame_loss(models):
     assert losses[0] != losses[1]
 
 
+def test_the_expert_frame_target_regresses_every_expert_frame_on_one(models):
+    """frame_label_target="expert": Eq. A.5's BCE with 1 on B^SE frames (0 on B^SR), whatever t."""
+    td = _batch()
+    td["source_expert", "step_count"].fill_(0)  # the time label would be 0.5 here
+    torch.manual_seed(0)
+    out = DIFFILLoss(models, lambda_label_frame=1.0, frame_label_target="expert").generator_loss(td)
+    torch.manual_seed(0)
+    feats = DIFFILLoss(models).encode(td)
+    logit = models.label_frame(feats.frame.detach())
+    n_se, n_sr = feats.sizes[0], feats.sizes[1]
+    expected = F.binary_cross_entropy_with_logits(
+        logit[:n_se + n_sr], torch.cat([torch.ones(n_se, 1), torch.zeros(n_sr, 1)]))
+    torch.testing.assert_close(out["loss_label_frame"], expected)
+    with pytest.raises(ValueError, match="frame_label_target must be one of"):
+        DIFFILLoss(models, frame_label_target="late")
+
+
 def test_set_keys(models):
     loss_fn = DIFFILLoss(models)
     with pytest.raises(ValueError, match="not an accepted tensordict key"):

@@ -131,7 +131,8 @@ def test_recipe_run_then_resume_equals_an_unbroken_run(method, tmp_path, data_di
     ("degail", "latent_dim", 0), ("degail", "label_smoothing", 1.0), ("degail", "unbiased_mi_decay", 1.0),
     ("degail", "max_mi", 0.1), ("d3il", "reward_form", "bogus"), ("gwil", "sinkhorn_reg", 0.0),
     ("diffil", "critic_rows", "expert"), ("diffil", "batchnorm_momentum", 1.5), ("diffil", "health_grad_every", -1),
-    ("diffil", "start_rows_per_buffer", -1), ("diffil", "start_rows_per_buffer", 128)])
+    ("diffil", "start_rows_per_buffer", -1), ("diffil", "start_rows_per_buffer", 128),
+    ("diffil", "frame_label_target", "late")])
 def test_a_bad_method_value_fails_validation_naming_the_key(method, key, value):
     from torchrl_diffil.trainers.config import ConfigError, validate
 

@@ -47,7 +47,7 @@ def test_library_defaults_are_the_recipes():
     assert shared >= {"lambda_disc", "lambda_gen", "lambda_gp", "alpha", "gp_scaled_by_disc"}
     assert {k: loss[k] for k in shared} == {k: FAMILY_DEFAULTS["pendulum"][k] for k in shared}
     in_loss = {k for k in recipe if k in loss}
-    assert in_loss == {"reconstruction_scale", "critic_rows", "lambda_label_seq_target_random"}
+    assert in_loss == {"reconstruction_scale", "critic_rows", "lambda_label_seq_target_random", "frame_label_target"}
     assert {k: loss[k] for k in in_loss} == {k: recipe[k] for k in in_loss}
     models = _defaults(make_diffil_models)
     assert (models["batchnorm_eps"], models["batchnorm_momentum"]) == (recipe["batchnorm_eps"], recipe["batchnorm_momentum"])

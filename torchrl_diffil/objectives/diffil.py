@@ -51,10 +51,13 @@ __all__ = [
     "time_labels",
     "diffil_reward",
     "CRITIC_ROWS",
+    "FRAME_LABEL_TARGETS",
 ]
 
 #: which rows the WGAN critics compare (DIFFILLoss ``critic_rows``): the paper's domains, or the random datasets only
 CRITIC_ROWS = ("domains", "random")
+#: what F_f regresses B^SE frames on (DIFFILLoss ``frame_label_target``): §4.3's time label, or 1
+FRAME_LABEL_TARGETS = ("time", "expert")
 
 
 # -----------------------------------------------------------------------------------------
@@ -333,6 +336,12 @@ class DIFFILLoss(BufferBatchLoss):
             target mass onto the source expert's features as ``B^SE`` has, and only ``B^TL``
             can supply it, whatever the learner does (docs/stability.md). The critics still
             see all four buffers' rows for their BatchNorm statistics.
+        frame_label_target (str): what ``F_f`` regresses ``B^SE`` frames on in Eq. (A.5).
+            ``"time"`` (default): §4.3's ``y_t = (t/H + 1)/2`` (:func:`time_labels`).
+            ``"expert"`` (not in the paper, a study lever): 1 on every expert frame, so ``F_f``
+            rates a frame expert-like or not without favouring late frames (the time label pays
+            an episode's end poses most, which a learner can copy without the task: the
+            re2-to-re3 screens, docs/stability.md). ``B^SR`` frames stay at 0.
 
     Input: a tensordict with one sub-tensordict per buffer (keys ``source_expert``,
     ``source_random``, ``target_random``, ``target_learner``), each holding ``pixels_seq``,
@@ -422,10 +431,13 @@ class DIFFILLoss(BufferBatchLoss):
         sequence_only: bool = False,
         gp_scaled_by_disc: bool = True,
         critic_rows: str = "domains",
+        frame_label_target: str = "time",
     ) -> None:
         super().__init__()
         if critic_rows not in CRITIC_ROWS:
             raise ValueError(f"critic_rows must be one of {CRITIC_ROWS}, got {critic_rows!r}.")
+        if frame_label_target not in FRAME_LABEL_TARGETS:
+            raise ValueError(f"frame_label_target must be one of {FRAME_LABEL_TARGETS}, got {frame_label_target!r}.")
         if sequence_only and not use_seq_wgan:
             raise ValueError("sequence_only=True needs the sequence WGAN (use_seq_wgan=True).")
         if not 0.0 <= alpha <= 1.0:
@@ -447,6 +459,7 @@ class DIFFILLoss(BufferBatchLoss):
         self.use_frame_label = use_frame_label and not sequence_only
         self.gp_scaled_by_disc = gp_scaled_by_disc
         self.critic_rows = critic_rows
+        self.frame_label_target = frame_label_target
         self._in_keys = None
         self._out_keys = None
 
@@ -618,6 +631,8 @@ class DIFFILLoss(BufferBatchLoss):
                     f"source_expert: {y_expert.shape[0]} time labels for {n_se} sequences; "
                     f"{keys.step_count!r} and {keys.episode_length!r} need one entry per sample."
                 )
+            if self.frame_label_target == "expert":  # every expert frame 1: the time ordering dropped
+                y_expert = torch.ones_like(y_expert)
             y_source = torch.cat([y_expert, frame_logit.new_zeros(feats.sizes[1], 1)])
             out["loss_label_frame"] = self.lambda_label_frame * frame_time_label_loss(
                 frame_logit[:n_s], y_source

@@ -15,7 +15,7 @@ from torch import nn
 from ...modules import DIFFILModels, make_diffil_models
 from ...modules.reward import REWARD_FORMS
 from ...objectives import BUFFER_NAMES, DIFFILLoss
-from ...objectives.diffil import CRITIC_ROWS
+from ...objectives.diffil import CRITIC_ROWS, FRAME_LABEL_TARGETS
 from ...transforms import DIFFILReward
 from ..common import adam
 from .base import ImitationLearner, LossCheck, step_optimizers
@@ -75,6 +75,9 @@ class DIFFILConfig:
     #: its critic batches (``init_num``) without saying what they are (docs/design.md reads them
     #: as episode starts); 0: uniform batches (the paper)
     start_rows_per_buffer: int = 0
+    #: what F_f regresses B^SE frames on: "time" (§4.3's y_t = (t/H + 1)/2) or "expert" (1 on
+    #: every expert frame; not in the paper, a study lever: DIFFILLoss ``frame_label_target``)
+    frame_label_target: str = "time"
 
     def check(self) -> None:
         """Raises ``ValueError`` naming the first invalid key (the run config's validation calls it)."""
@@ -109,6 +112,8 @@ class DIFFILConfig:
             fail("freeze_after_epochs", "must be >= 1 or null (never frozen)")
         if self.start_rows_per_buffer < 0:
             fail("start_rows_per_buffer", "must be >= 0 (0: uniform model batches)")
+        if self.frame_label_target not in FRAME_LABEL_TARGETS:
+            fail("frame_label_target", f"valid: {', '.join(FRAME_LABEL_TARGETS)}")
 
 
 def build_models_and_losses(cfg, image_size: int) -> tuple[DIFFILModels, DIFFILLoss, DIFFILReward]:
@@ -124,7 +129,7 @@ def build_models_and_losses(cfg, image_size: int) -> tuple[DIFFILModels, DIFFILL
         lambda_gp=s.lambda_gp, alpha=s.alpha, lambda_label_seq_source=s.lambda_label_seq_source,
         lambda_label_seq_target=s.lambda_label_seq_target,
         lambda_label_seq_target_random=d.lambda_label_seq_target_random, lambda_label_frame=s.lambda_label_frame,
-        gp_scaled_by_disc=s.gp_scaled_by_disc, critic_rows=d.critic_rows,
+        gp_scaled_by_disc=s.gp_scaled_by_disc, critic_rows=d.critic_rows, frame_label_target=d.frame_label_target,
     )
     return models, loss, DIFFILReward.from_loss(loss, frame_index=d.reward_frame_index, form=d.reward_form)
 
