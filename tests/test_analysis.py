@@ -170,15 +170,15 @@ def test_report_table_matches_hand_computation(tmp_path):
     table = (out / "table.md").read_text()
     rows = {line.split("|")[1].strip(): line for line in table.splitlines()[2:]}
     assert set(rows) == {"CS-to-Pend", "Walker-to-Cheetah †"}
-    assert f"**{m_cs:.2f} ± {s_cs:.2f}** (n=3); IQM " in rows["CS-to-Pend"]  # 3 runs: the IQM too
+    assert f"**{m_cs:.2f} ± {s_cs:.2f}** (n=3, 0 min/run); IQM " in rows["CS-to-Pend"]  # 3 runs: the IQM too
     from torchrl_diffil.analysis.tables import iqm_with_ci
 
     q, lo, hi = iqm_with_ci([statistics.fmean(r[-10:]) for r in cs.values()])
     assert f"IQM {q:.2f} [{lo:.2f}, {hi:.2f}]" in rows["CS-to-Pend"] and lo <= q <= hi
-    assert "(n=2); IQM" not in rows["Walker-to-Cheetah †"]
+    assert "IQM" not in rows["Walker-to-Cheetah †"]
     assert "803.50 ± 46.00" in rows["CS-to-Pend"] and "646.81 ± 127.35" in rows["CS-to-Pend"]  # paper
-    assert f"**{statistics.fmean(abl[-10:]):.2f} ± 0.00** (n=1*)" in rows["CS-to-Pend"]  # incomplete run
-    assert f"**{m_wc:.2f} ± {s_wc:.2f}** (n=2)" in rows["Walker-to-Cheetah †"]
+    assert f"**{statistics.fmean(abl[-10:]):.2f} ± 0.00** (n=1*, 0 min/run)" in rows["CS-to-Pend"]  # incomplete run
+    assert f"**{m_wc:.2f} ± {s_wc:.2f}** (n=2, 0 min/run)" in rows["Walker-to-Cheetah †"]
     header = table.splitlines()[0]
     assert header.index("DIFF-IL (ours)") < header.index("DIFF-IL (paper)") < header.index("W/O F_label,f (ours)")
     cells = {(c["scenario"], c["method"]): c for c in summary["cells"]}
@@ -472,9 +472,9 @@ def test_report_puts_comparison_methods_beside_their_paper_numbers_and_diffil_at
     header, _, row = (out / "table.md").read_text().splitlines()[:3]
     cols = [c.strip() for c in header.split("|")[1:-1]]
     cells = dict(zip(cols, (c.strip() for c in row.split("|")[1:-1])))
-    assert cells["TPIL (ours)"] == "**7.00 ± 0.00** (n=1*)" and cells["TPIL (paper)"] == "85.82 ± 165.01"
+    assert cells["TPIL (ours)"] == "**7.00 ± 0.00** (n=1*, 0 min/run)" and cells["TPIL (paper)"] == "85.82 ± 165.01"
     assert cols.count("TPIL (paper)") == 1  # a method we ran is not repeated among the paper-only columns
-    assert cells["SAC (true reward) (ours)"] == "**850.00 ± 0.00** (n=1*)" and "D3IL (paper)" in cols
+    assert cells["SAC (true reward) (ours)"] == "**850.00 ± 0.00** (n=1*, 0 min/run)" and "D3IL (paper)" in cols
     md = (out / "report.md").read_text()
     # TPIL ran 3 epochs (3,000 env steps): DIFF-IL's last-10 mean there is the mean of its first 3 episodes
     assert "| CS-to-Pend | TPIL | 0 | 3,000 | 7.00 | 200.00 | quick, 6 epochs |" in md
@@ -486,13 +486,15 @@ def test_report_puts_comparison_methods_beside_their_paper_numbers_and_diffil_at
 
 
 def test_cost_table_shows_a_shared_pretraining_apart_from_the_epochs(tmp_path):
-    from torchrl_diffil.analysis.tables import cost_table
+    from torchrl_diffil.analysis.tables import cost_table, markdown_table, summarize
 
     d = _write_metrics(tmp_path / "d3il", "pend-to-cs", "d3il", 0, [1.0, 2.0], per_epoch=1)
     for row in d["history"]:
         row["d3il/pretrain_wall_s"] = 7200.0
     line = cost_table([d]).splitlines()[-1]
     assert line.startswith("| Pend-to-CS | D3IL |") and line.endswith(" | 2.0 |")
+    d["wall_time_s"], d["run_dir"] = 5400.0, "d3il"  # the Table-1 cell names both: the runs' own time and the one-off pre-training
+    assert "(n=1, 1.5 h/run + 2.0 h pre-training)" in markdown_table(summarize([d]))
 
 
 def test_analysis_of_a_comparison_method_run_says_what_covers_it(tmp_path):

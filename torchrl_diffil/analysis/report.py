@@ -143,7 +143,8 @@ def write_report(paths, out_dir: str | Path, *, last: int = 10, baselines: bool 
     notes = [
         f"Each of our cells: mean ± std over seeds (n = seeds; population std, ddof=0) of each run's mean "
         f"return over its last {last} evaluation episodes (deterministic policy, true target reward, which "
-        f"training never sees). Paper cells: Table 1 of the paper (5 seeds).",
+        f"training never sees), then the runs' mean wall time and any one-off pre-training they share (D3IL's "
+        f"feature model, once per scenario; per epoch: cost.md). Paper cells: Table 1 of the paper (5 seeds).",
         "† MuJoCo targets: return per step (episode sum / episode length, the mean forward velocity), "
         "the scale Table 1's values appear to use; the learning curves use the same scale.",
         "\\* at least one run of the cell is incomplete (fewer epochs than planned): its last evaluation "

@@ -14,7 +14,7 @@ from .results import OUR_METHODS, PAPER_BASELINES, _scale, earlier_renderings, r
 
 __all__ = ["CellSummary", "summarize", "markdown_table", "cells_text", "cost_table", "equal_steps_table",
            "runs_table", "last10_at_steps", "run_cost", "reference_run", "run_protocol", "iqm_with_ci",
-           "protocol_table", "IQM_FROM_RUNS"]
+           "protocol_table", "run_pretrain_s", "IQM_FROM_RUNS"]
 
 
 # -------------------------------------------------------------------------------------------
@@ -36,6 +36,8 @@ class CellSummary:
     env_steps: list = field(default_factory=list)
     per_step: bool = False
     paper: tuple | None = None
+    wall_s: list = field(default_factory=list)  # each run's wall time, where recorded
+    pretrain_s: float = 0.0  # a one-off pre-training the runs share (D3IL's), not in their wall times
 
     @property
     def n(self) -> int:
@@ -57,6 +59,9 @@ def summarize(runs: list[dict], last: int = 10) -> dict[tuple[str, str, str], Ce
         c.seeds.append(int(m["seed"]))
         c.values.append(v)
         c.env_steps.append(int(m.get("env_steps", 0)))
+        if m.get("wall_time_s") is not None:
+            c.wall_s.append(float(m["wall_time_s"]))
+        c.pretrain_s = max(c.pretrain_s, run_pretrain_s(m))
         if m.get("epochs_done", 0) < m.get("epochs_planned", 0):
             c.incomplete += 1
     for c in cells.values():
@@ -81,10 +86,18 @@ def _method_order(methods) -> list[str]:
     return [m for m in OUR_METHODS if m in methods] + sorted(methods - set(OUR_METHODS))
 
 
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 360 else f"{seconds / 60:.0f} min"
+
+
 def _cell(c: CellSummary) -> str:
-    """``**mean ± std** (n=k)``, ``*`` when a run stopped early; from :data:`IQM_FROM_RUNS` runs on
-    also the IQM with its stratified-bootstrap 95 % interval (:func:`iqm_with_ci`)."""
-    text = f"**{_fmt(c.mean, c.std)}** (n={c.n}{'*' if c.incomplete else ''})"
+    """``**mean ± std** (n=k, cost)``, ``*`` when a run stopped early, the cost the runs' mean wall
+    time and any one-off pre-training they share; from :data:`IQM_FROM_RUNS` runs on also the IQM
+    with its stratified-bootstrap 95 % interval (:func:`iqm_with_ci`)."""
+    cost = f", {_hours(float(np.mean(c.wall_s)))}/run" if c.wall_s else ""
+    if c.pretrain_s:
+        cost += f" + {_hours(c.pretrain_s)} pre-training"
+    text = f"**{_fmt(c.mean, c.std)}** (n={c.n}{'*' if c.incomplete else ''}{cost})"
     if c.n >= IQM_FROM_RUNS:
         q, lo, hi = iqm_with_ci(c.values)
         text += f"; IQM {q:.2f} [{lo:.2f}, {hi:.2f}]"
@@ -165,11 +178,16 @@ def cost_table(runs: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def run_pretrain_s(metrics: dict) -> float:
+    """The wall time of a one-off pre-training a run used (D3IL's feature model, built once per
+    scenario and cached, shared by its seeds), in seconds; 0 for methods without one."""
+    return max((r["d3il/pretrain_wall_s"] for r in metrics["history"] if r.get("d3il/pretrain_wall_s")), default=0.0)
+
+
 def _pretrain_hours(runs: list[dict]) -> str:
-    """The wall time of a pre-training the runs share (D3IL's feature model, built once per
-    scenario and cached), in hours; ``—`` for methods without one."""
-    secs = [r["d3il/pretrain_wall_s"] for m in runs for r in m["history"] if r.get("d3il/pretrain_wall_s")]
-    return f"{max(secs) / 3600:.1f}" if secs else "—"
+    """:func:`run_pretrain_s` of runs that share it, in hours; ``—`` for methods without one."""
+    secs = max(run_pretrain_s(m) for m in runs)
+    return f"{secs / 3600:.1f}" if secs else "—"
 
 
 def _run_settings(metrics: dict) -> str:
