@@ -5,7 +5,8 @@
 # Today's `cs` follows the cart, so its learned reward cannot see the drift (docs/learning/analysis).
 # Same physics, task, size and expert as cs. Run from the repository root:
 #   .venv/bin/python recipes/diffil.py --config-dir benchmarks/scenarios scenario=pend-to-cs_fixed25_view \
-#       envs=benchmarks/scenarios/cs_fixed25_envs.yaml budget=paper out_dir=runs/learning/pend-to-cs_fixed25_view/diffil/seed0
+#       envs=benchmarks/scenarios/cs_fixed25_envs.yaml diffil.lambda_label_seq_target_random=10 \
+#       budget=paper out_dir=runs/learning/pend-to-cs_fixed25_view/diffil/seed0
 envs:
   - id: cs_fixed25
     name: CS (fixed 2.5 m view)
