@@ -277,6 +277,39 @@ def test_one_epoch_of_the_trainer(tmp_path, data_dir):
     assert summary["epochs_done"] == 1
 
 
+def test_the_reward_inputs_check_scores_each_group_and_refuses_other_methods(tmp_path, data_dir, monkeypatch):
+    """benchmarks/d3il_reward_inputs.py on a one-epoch run: a mean D in [0, 1] for each of the
+    five groups (translated source expert and random, target expert, random and learner)."""
+    import importlib.util
+    import json
+    from dataclasses import asdict
+    from pathlib import Path
+
+    import yaml
+    from _recipe import build, train
+
+    run = tmp_path / "run"
+    train(build(tiny_config(run, data_dir, "d3il", d3il=D3ILConfig(schedule="joint", feature_steps=1,
+                                                                   feature_batch_size=4))))
+    monkeypatch.setattr("torchrl_diffil.runtime.use_recipe_defaults", lambda: None)  # keep this process as it is
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "d3il_reward_inputs.py"
+    spec = importlib.util.spec_from_file_location("d3il_reward_inputs_bench", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "inputs.json"
+    mod.main([str(run), "--name", "t", "--rows", "4", "--out", str(out)])
+    d = json.loads(out.read_text())["mean_D"]
+    assert set(d) == {"translated_source_expert", "translated_source_random", "target_expert", "target_random",
+                      "target_learner"}
+    assert all(0 <= v <= 1 for v in d.values())
+    diffil_run = tmp_path / "diffil"  # a DIFF-IL run directory: its config is enough to refuse it
+    diffil_run.mkdir()
+    (diffil_run / "config.yaml").write_text(yaml.safe_dump(asdict(tiny_config(diffil_run, data_dir)), sort_keys=False))
+    with pytest.raises(SystemExit, match="reads a D3IL reward discriminator"):
+        mod.main([str(diffil_run), "--name", "t", "--out", str(out)])
+
+
 # ------------------------------------------------------------------ the original networks
 def test_original_networks_have_the_codes_shapes_and_pixel_scale():
     from torchrl_diffil.modules.d3il import PooledDomainEncoder, StackedBehaviourEncoder, StackedImageCritic, TiledGenerator
