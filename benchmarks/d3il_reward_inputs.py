@@ -15,7 +15,7 @@ the same number of sequences from each of five groups:
 * ``target_learner``: the newest rows of the checkpoint's ``B^TL``.
 
     .venv/bin/python benchmarks/d3il_reward_inputs.py runs/learning/pend-to-cs/d3il_pretrain/seed0 \
-        --name pend-to-cs_d3il_s0
+        --name pend-to-cs_d3il_pretrain_s0
 
 Writes ``benchmarks/results/study/d3il_reward_inputs_<name>.json``.
 """
@@ -53,11 +53,13 @@ def main(argv=None) -> dict:
     from torchrl_diffil.objectives import METHODS
     from torchrl_diffil.trainers.imitation import load_static_datasets, run_image_size
     from torchrl_diffil.trainers.learners.d3il import build_d3il
+    from torchrl_diffil.trainers.run import check_render_revisions
 
     torch.set_num_threads(a.threads)
     cfg = read_run_config(a.run_dir)
     if METHODS[cfg.method].learner != "d3il":
         raise SystemExit(f"{a.run_dir} is a {cfg.method} run; this check reads a D3IL reward discriminator")
+    check_render_revisions(cfg, Path(a.run_dir), purpose="be checked")  # its B^TL beside re-rendered datasets
     ck = torch.load(Path(a.run_dir) / "checkpoint.pt", map_location="cpu", weights_only=True, mmap=True)
     models, loss = build_d3il(cfg, run_image_size(cfg))
     models.load_state_dict(ck["models"])
