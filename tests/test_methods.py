@@ -186,3 +186,23 @@ def test_the_comparison_losses_declare_the_reward_protocol():
     with pytest.raises(TypeError, match="NotALoss is not a RewardSource: it lacks reward_encoder, reward_modules, "
                                         "reward_range"):
         SequenceReward.from_loss(NotALoss())
+
+
+def test_the_sac_section_reaches_the_learners_loss_and_optimizer(tmp_path):
+    """``sac.alpha_init`` / ``lr`` / ``gamma`` / ``tau`` given in a run config are the ones SAC trains with
+    (the α screen of docs/stability.md set ``sac.alpha_init=0.1``)."""
+    from types import SimpleNamespace
+
+    from torchrl.data import Bounded
+    from torchrl_diffil.trainers.imitation import make_sac
+
+    torch.manual_seed(0)
+    cfg = tiny_config(tmp_path, tmp_path, sac={"alpha_init": 0.1, "lr": 3e-4, "gamma": 0.95, "tau": 0.01})
+    sac = make_sac(cfg, SimpleNamespace(action_spec=Bounded(-1.0, 1.0, shape=(1,))), torch.device("cpu"))
+    assert float(sac.loss.log_alpha.detach().exp()) == pytest.approx(0.1)
+    assert {g["lr"] for g in sac.optimizer.param_groups} == {3e-4}
+    assert float(sac.loss.value_estimator.gamma) == pytest.approx(0.95)
+    assert sac.target_updater.eps == pytest.approx(1 - 0.01)  # torchrl's SoftUpdate keeps 1 - tau
+    default = make_sac(tiny_config(tmp_path, tmp_path), SimpleNamespace(action_spec=Bounded(-1.0, 1.0, shape=(1,))),
+                       torch.device("cpu"))
+    assert float(default.loss.log_alpha.detach().exp()) == pytest.approx(1.0)
