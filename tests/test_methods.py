@@ -197,12 +197,12 @@ def test_the_sac_section_reaches_the_learners_loss_and_optimizer(tmp_path):
     from torchrl_diffil.trainers.imitation import make_sac
 
     torch.manual_seed(0)
+    env = SimpleNamespace(action_spec=Bounded(-1.0, 1.0, shape=(1,)))  # make_sac reads only the action spec
     cfg = tiny_config(tmp_path, tmp_path, sac={"alpha_init": 0.1, "lr": 3e-4, "gamma": 0.95, "tau": 0.01})
-    sac = make_sac(cfg, SimpleNamespace(action_spec=Bounded(-1.0, 1.0, shape=(1,))), torch.device("cpu"))
+    sac = make_sac(cfg, env, torch.device("cpu"))
     assert float(sac.loss.log_alpha.detach().exp()) == pytest.approx(0.1)
     assert {g["lr"] for g in sac.optimizer.param_groups} == {3e-4}
     assert float(sac.loss.value_estimator.gamma) == pytest.approx(0.95)
     assert sac.target_updater.eps == pytest.approx(1 - 0.01)  # torchrl's SoftUpdate keeps 1 - tau
-    default = make_sac(tiny_config(tmp_path, tmp_path), SimpleNamespace(action_spec=Bounded(-1.0, 1.0, shape=(1,))),
-                       torch.device("cpu"))
+    default = make_sac(tiny_config(tmp_path, tmp_path), env, torch.device("cpu"))
     assert float(default.loss.log_alpha.detach().exp()) == pytest.approx(1.0)
