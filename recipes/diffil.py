@@ -58,7 +58,7 @@ def build(cfg: DIFFILRunConfig, logger=None):
     if cfg.resume and run.checkpoint_path.exists():
         run.load_checkpoint()
     else:
-        learner.prepare(il.static_dataset_loader(cfg))  # e.g. D3IL's pre-training (cached, shared by seeds)
+        learner.prepare(il.static_dataset_loader(cfg), logger=logger)  # e.g. D3IL's pre-training (cached, shared by seeds)
         if len(buffers["target_learner"]) == 0:
             il.fill_target_learner(cfg, replay.target_learner)
     run.begin_segment()  # this process's code and machine, into the run's records

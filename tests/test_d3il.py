@@ -365,17 +365,34 @@ def _feature_state(learner):
     return {k: v.clone() for k, v in learner.feature_model_state().items()}
 
 
-def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings_differ(tmp_path, data_dir, capsys):
+class _Scalars:
+    """What a run gives its torchrl logger (``log_scalar``'s name and step)."""
+
+    def __init__(self):
+        self.logged = []
+
+    def log_scalar(self, name, value, step=None):
+        self.logged.append((name, step))
+
+
+def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings_differ(tmp_path, data_dir, capsys,
+                                                                                         monkeypatch):
     import json
 
     from _recipe import build, train
     from torchrl_diffil.trainers.imitation import run_image_size, static_dataset_loader
+    from torchrl_diffil.trainers.learners import d3il
     from torchrl_diffil.trainers.learners.d3il import pretrained_feature_model
 
     cfg = _pretrain_cfg(tmp_path, data_dir, "s0")
-    first = build(cfg)
+    monkeypatch.setattr(d3il, "PRETRAIN_LINE_EVERY", 1)  # a progress line on every step between checks
+    scalars = _Scalars()
+    first = build(cfg, scalars)
     out = capsys.readouterr().out
-    assert "pre-training step 2/3" in out and "pre-training step 3/3" in out
+    assert "pre-training step 1/3" in out and "h left" in out  # the progress line (no bar: progress=false)
+    assert "pre-training step 2/3" in out and "pre-training step 3/3" in out and out.count("h left") == 1
+    for key in ("probe_d_target_expert", "probe_d_target_random", "probe_d_translated_expert", "s_per_step"):
+        assert {(f"d3il_pretrain/{key}", 2), (f"d3il_pretrain/{key}", 3)} <= set(scalars.logged), key
     [cache] = list((data_dir / "d3il_pretrained").glob("pend-to-cs_*"))
     manifest = json.loads((cache / "manifest.json").read_text())
     assert manifest["settings"]["feature_steps"] == 3 and not (cache / "partial.pt").exists()

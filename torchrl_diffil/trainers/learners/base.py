@@ -75,9 +75,10 @@ class ImitationLearner:
         return self._autocast()
 
     # -- the per-epoch work ---------------------------------------------------------------------
-    def prepare(self, static_datasets: StaticDatasets) -> None:
+    def prepare(self, static_datasets: StaticDatasets, logger=None) -> None:
         """Work a fresh run does once before its first epoch (D3IL's pre-training); a resumed
-        run skips it (its checkpoint holds the result). Default: nothing."""
+        run skips it (its checkpoint holds the result). ``logger``: the run's torchrl logger,
+        for the progress of that work. Default: nothing."""
 
     def model_steps(self, scheduled: int) -> int:
         """How many model steps this epoch takes, of the ``scheduled`` (``scenario.model_train_num``)."""

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
+from tqdm import tqdm
 
 from ... import __version__
 from ...data import atomic_save, dataset_checksum, default_data_dir, frame_replay_buffer, locked, safe_load
@@ -162,6 +163,8 @@ PRETRAIN_KEYS = ("networks", "feature_steps", "feature_batch_size", "feature_lr"
 _PRETRAIN_SLOTS = {"source_expert": "source_expert", "source_random": "source_random",
                    "target_random": "target_random", "target_learner": "target_random"}
 _PROBE_ROWS = 64
+#: pre-training steps between progress lines when there is no progress bar (a check every 5,000 is ~45 min apart)
+PRETRAIN_LINE_EVERY = 1_000
 
 
 def _pretrain_manifest(learner: "D3ILLearner", cfg, datasets: dict) -> dict:
@@ -185,14 +188,17 @@ def _rng_devices(device: torch.device) -> list:
 
 
 def pretrained_feature_model(learner: "D3ILLearner", cfg, datasets: dict, *, root: str | Path | None = None,
-                             log=print) -> dict:
+                             log=print, progress: bool = False, logger=None) -> dict:
     """The learner's feature model (encoders, generators, their critics) pre-trained as the D3IL
     code does, from the cache when a model with the same manifest is there, else trained,
     checkpointed every ``d3il.pretrain_check_every`` steps (a killed pre-training continues
     where it stopped, RNG state included) and stored with its manifest last. Returns the
     manifest (with ``wall_time_s`` and the probe checks). ``datasets``: ``B^SE, B^SR, B^TR`` of
     seed ``d3il.pretrain_seed`` and, for the probe only (never trained on), ``target_expert``
-    when the target has a shipped expert. The RNGs are left as they were.
+    when the target has a shipped expert. The RNGs are left as they were. A pre-training shows a
+    tqdm bar (``progress``) or else a line every :data:`PRETRAIN_LINE_EVERY` steps, and gives
+    each check's probe values and step time to ``logger`` (a torchrl logger, at the step) as
+    ``d3il_pretrain/<key>``.
 
     The cache lives under ``<data_dir>/d3il_pretrained/<scenario>_<hash of the manifest>``; a
     stored manifest that differs from the requested one (another dataset, setting, architecture
@@ -222,7 +228,7 @@ def pretrained_feature_model(learner: "D3ILLearner", cfg, datasets: dict, *, roo
                 "training again")
             done.unlink()
         with torch.random.fork_rng(devices=_rng_devices(learner.device)):
-            manifest = _pretrain(learner, cfg, datasets, path, expect, log)
+            manifest = _pretrain(learner, cfg, datasets, path, expect, log, progress, logger)
         atomic_save(learner.feature_model_state(), path / "feature_model.pt")
         tmp = done.with_name(done.name + ".tmp")  # the manifest last, and whole: it marks the model complete
         tmp.write_text(json.dumps(manifest, indent=2))
@@ -231,7 +237,8 @@ def pretrained_feature_model(learner: "D3ILLearner", cfg, datasets: dict, *, roo
         return manifest
 
 
-def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: dict, log) -> dict:
+def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: dict, log, progress: bool,
+              logger) -> dict:
     d = cfg.d3il
     g = torch.Generator().manual_seed(d.pretrain_seed)
     views = {slot: frame_replay_buffer(datasets[name], keys=("pixels_seq",), generator=g)
@@ -249,12 +256,19 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
             log(f"d3il: pre-training continues at step {step}")
     learner.train()
     t0, last, last_step = time.time() - wall, time.time(), step
+    bar = tqdm(total=d.feature_steps, initial=step, disable=not progress, desc=f"D3IL pre-training {cfg.scenario.id}")
     while step < d.feature_steps:
         batch = TensorDict({slot: views[slot].sample(d.feature_batch_size).to(learner.device) for slot in views},
                            batch_size=[])
         learner.feature_step(batch, where=f"D3IL pre-training step {step + 1}")
         step += 1
-        if step % d.pretrain_check_every == 0 or step == d.feature_steps:
+        bar.update(1)
+        checking = step % d.pretrain_check_every == 0 or step == d.feature_steps
+        if not progress and not checking and step % PRETRAIN_LINE_EVERY == 0:
+            rate = (time.time() - last) / max(step - last_step, 1)
+            log(f"d3il pre-training step {step}/{d.feature_steps} ({rate:.2f} s/step, "
+                f"{rate * (d.feature_steps - step) / 3600:.1f} h left)")
+        if checking:
             # the probe draws from its own streams: how often it runs does not change the model
             with torch.random.fork_rng(devices=_rng_devices(learner.device)):
                 torch.manual_seed(d.pretrain_seed + step)
@@ -266,10 +280,17 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
                          "step": step, "wall": wall, "checks": json.dumps(checks), "generator": g.get_state(),
                          "rng": torch.get_rng_state(), "expect": json.dumps(expect, sort_keys=True)}, partial)
             target = check.get("probe_d_target_expert")
-            log(f"d3il pre-training step {step}/{d.feature_steps} ({(time.time() - last) / max(step - last_step, 1):.2f} "
-                f"s/step): probe D target expert {'-' if target is None else f'{target:.3f}'}, B^TR "
-                f"{check['probe_d_target_random']:.3f}, translated expert {check['probe_d_translated_expert']:.3f}")
+            rate = (time.time() - last) / max(step - last_step, 1)
+            if logger is not None:
+                for key, value in {**check, "s_per_step": rate}.items():
+                    if key != "step" and value is not None:
+                        logger.log_scalar(f"d3il_pretrain/{key}", value, step=step)
+            (bar.write if progress else log)(
+                f"d3il pre-training step {step}/{d.feature_steps} ({rate:.2f} s/step): probe D target expert "
+                f"{'-' if target is None else f'{target:.3f}'}, B^TR {check['probe_d_target_random']:.3f}, "
+                f"translated expert {check['probe_d_translated_expert']:.3f}")
             last, last_step = time.time(), step
+    bar.close()
     return {**expect, "wall_time_s": time.time() - t0, "checks": checks}
 
 
@@ -311,7 +332,7 @@ class D3ILLearner(ImitationLearner):
         return self.feature_steps_done >= self.cfg.d3il.feature_steps
 
     # -- the pre-training (schedule "pretrain") ----------------------------------------------
-    def prepare(self, static_datasets: StaticDatasets) -> None:
+    def prepare(self, static_datasets: StaticDatasets, logger=None) -> None:
         """Before a fresh run's first epoch: the pre-trained feature model (cached, shared by
         seeds; :func:`pretrained_feature_model`), then frozen."""
         d = self.cfg.d3il
@@ -330,7 +351,7 @@ class D3ILLearner(ImitationLearner):
             else:
                 datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),  # the probe's; never trained on
                                                 size=max(self.cfg.budget.health_expert_steps, _PROBE_ROWS)))
-            manifest = pretrained_feature_model(self, self.cfg, datasets)
+            manifest = pretrained_feature_model(self, self.cfg, datasets, progress=self.cfg.progress, logger=logger)
         # frozen from here: the feature optimizers never step again, and a run that trained the
         # model itself must checkpoint as one that found it cached (the cache keeps no optimizer)
         for name in ("feature_model", "feature_critic"):
