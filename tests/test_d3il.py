@@ -468,6 +468,25 @@ def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir):
     assert all(torch.equal(want[k], got[k]) for k in want)
 
 
+def test_the_pretrained_model_is_the_same_whichever_seeds_job_trains_it(tmp_path, data_dir):
+    """The cache is shared by seeds: its model starts from the weights of the run of
+    ``d3il.pretrain_seed``, not from those of the job that happens to train it first."""
+    from torchrl_diffil.trainers.imitation import run_image_size, static_dataset_loader
+    from torchrl_diffil.trainers.learners.d3il import pretrained_feature_model
+
+    cfg = _pretrain_cfg(tmp_path, data_dir, "who", feature_steps=2)
+    datasets = static_dataset_loader(cfg)(0, BUFFER_NAMES[:3])
+    starts, ends = [], []
+    for seed in (0, 1):  # the runs of two seeds start from different weights
+        torch.manual_seed(seed)
+        learner = D3ILLearner(cfg, run_image_size(cfg), torch.device("cpu"))
+        starts.append(_feature_state(learner))
+        pretrained_feature_model(learner, cfg, datasets, root=tmp_path / f"s{seed}", log=lambda line: None)
+        ends.append(learner.feature_model_state())
+    assert not all(torch.equal(starts[0][k], starts[1][k]) for k in starts[0])
+    assert all(torch.equal(ends[0][k], ends[1][k]) for k in ends[0])
+
+
 def test_old_d3il_configs_read_as_the_joint_schedule_on_shared_networks():
     from torchrl_diffil.trainers.config import config_from_dict, variant_options
 

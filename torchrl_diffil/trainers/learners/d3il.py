@@ -52,6 +52,7 @@ from ...objectives import BUFFER_NAMES
 from ...objectives.d3il import D3ILLoss, REWARD_FORMS
 from ...transforms import SequenceReward, StackedSequenceReward
 from ..common import adam
+from ..seeds import stream_seed
 from .base import ImitationLearner, LossCheck, StaticDatasets, step_optimizers
 
 __all__ = ["D3ILConfig", "D3ILLearner", "SCHEDULES", "build_d3il", "d3il_reward_transform", "pretrained_feature_model",
@@ -237,6 +238,17 @@ def pretrained_feature_model(learner: "D3ILLearner", cfg, datasets: dict, *, roo
         return manifest
 
 
+def _initial_feature_model(learner: "D3ILLearner", cfg) -> dict:
+    """The feature model's weights as the run of seed ``d3il.pretrain_seed`` starts them (a run
+    seeds torch with its ``global`` stream, then builds its networks:
+    :func:`~torchrl_diffil.trainers.imitation.make_learner`), so the pre-trained model is a
+    function of its manifest whichever seed's job trains it. The torch RNG is left as it was."""
+    with torch.random.fork_rng(devices=_rng_devices(learner.device)):
+        torch.manual_seed(stream_seed(cfg.d3il.pretrain_seed, "global"))
+        models, _ = build_d3il(cfg, learner.models.image_size)
+    return {k: v for k, v in models.state_dict().items() if not k.startswith("reward_discriminator.")}
+
+
 def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: dict, log, progress: bool,
               logger) -> dict:
     d = cfg.d3il
@@ -254,6 +266,8 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
             g.set_state(state["generator"])
             torch.set_rng_state(state["rng"])
             log(f"d3il: pre-training continues at step {step}")
+    if step == 0:
+        learner.load_feature_model(_initial_feature_model(learner, cfg))
     learner.train()
     t0, last, last_step = time.time() - wall, time.time(), step
     bar = tqdm(total=d.feature_steps, initial=step, disable=not progress, desc=f"D3IL pre-training {cfg.scenario.id}")
