@@ -299,7 +299,7 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
                 for key, value in {**check, "s_per_step": rate}.items():
                     if key != "step" and value is not None:
                         logger.log_scalar(f"d3il_pretrain/{key}", value, step=step)
-            (bar.write if progress else log)(
+            log(
                 f"d3il pre-training step {step}/{d.feature_steps} ({rate:.2f} s/step): probe D target expert "
                 f"{'-' if target is None else f'{target:.3f}'}, B^TR {check['probe_d_target_random']:.3f}, "
                 f"translated expert {check['probe_d_translated_expert']:.3f}")
