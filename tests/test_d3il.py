@@ -434,13 +434,17 @@ def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings
     assert len(list((data_dir / "d3il_pretrained").glob("pend-to-cs_*"))) == 2
 
 
-def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir):
-    """Killed after its first check, the pre-training continues from the checkpoint and ends
-    with the weights of an uninterrupted one (the RNG states are part of the checkpoint)."""
+@pytest.mark.parametrize("check_every,save_every", [(2, 1_000), (4, 2)], ids=["at-a-check", "between-checks"])
+def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir, monkeypatch, check_every, save_every):
+    """Killed after its first checkpoint (at a check, or between checks), the pre-training
+    continues from it and ends with the weights and checks of an uninterrupted one (the RNG
+    states are part of the checkpoint)."""
     from torchrl_diffil.trainers.imitation import run_image_size, static_dataset_loader
+    from torchrl_diffil.trainers.learners import d3il
     from torchrl_diffil.trainers.learners.d3il import pretrained_feature_model
 
-    cfg = _pretrain_cfg(tmp_path, data_dir, "kill", feature_steps=4, pretrain_check_every=2)
+    monkeypatch.setattr(d3il, "PRETRAIN_SAVE_EVERY", save_every)
+    cfg = _pretrain_cfg(tmp_path, data_dir, "kill", feature_steps=4, pretrain_check_every=check_every)
     load = static_dataset_loader(cfg)
     datasets = load(0, BUFFER_NAMES[:3])
 
@@ -448,7 +452,7 @@ def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir):
         torch.manual_seed(0)
         return D3ILLearner(cfg, run_image_size(cfg), torch.device("cpu"))
     whole = learner()
-    pretrained_feature_model(whole, cfg, datasets, root=tmp_path / "whole", log=lambda line: None)
+    whole_manifest = pretrained_feature_model(whole, cfg, datasets, root=tmp_path / "whole", log=lambda line: None)
 
     killed, calls = learner(), []
     step = killed.feature_step
@@ -462,10 +466,12 @@ def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir):
     with pytest.raises(KeyboardInterrupt):
         pretrained_feature_model(killed, cfg, datasets, root=tmp_path / "killed", log=lambda line: None)
     logs, resumed = [], learner()
-    pretrained_feature_model(resumed, cfg, datasets, root=tmp_path / "killed", log=logs.append)
+    manifest = pretrained_feature_model(resumed, cfg, datasets, root=tmp_path / "killed", log=logs.append)
     assert "d3il: pre-training continues at step 2" in logs
     want, got = whole.feature_model_state(), resumed.feature_model_state()
     assert all(torch.equal(want[k], got[k]) for k in want)
+    assert manifest["checks"] == whole_manifest["checks"]
+    assert [c["step"] for c in manifest["checks"]] == list(range(check_every, 5, check_every))
 
 
 def test_the_pretrained_model_is_the_same_whichever_seeds_job_trains_it(tmp_path, data_dir):

@@ -76,7 +76,7 @@ class D3ILConfig:
     reward_lr: float | None = None  # None: scenario.model_lr; run_d3il.py d_learning_rate = 1e-3, the same
     reward_steps_per_epoch: int = 20  # pretrain schedule: reward-discriminator steps an epoch (d3il.py 0.02 * 1000)
     pretrain_seed: int = 0  # pretrain schedule: the datasets' seed and RNG of the shared pre-training
-    pretrain_check_every: int = 5_000  # pretrain schedule: feature steps between checkpoints and separation checks
+    pretrain_check_every: int = 5_000  # pretrain schedule: feature steps between separation checks
     pretrain_probe_steps: int = 200  # pretrain schedule: steps of the probe discriminator at each check
     # networks
     networks: str = "original"  # original (the code's CNNs) | shared (the DIFF-IL per-frame CNNs)
@@ -166,6 +166,8 @@ _PRETRAIN_SLOTS = {"source_expert": "source_expert", "source_random": "source_ra
 _PROBE_ROWS = 64
 #: pre-training steps between progress lines when there is no progress bar (a check every 5,000 is ~45 min apart)
 PRETRAIN_LINE_EVERY = 1_000
+#: pre-training steps between checkpoints (~9 min of a core: a killed job loses at most that)
+PRETRAIN_SAVE_EVERY = 1_000
 
 
 def _pretrain_manifest(learner: "D3ILLearner", cfg, datasets: dict) -> dict:
@@ -192,8 +194,8 @@ def pretrained_feature_model(learner: "D3ILLearner", cfg, datasets: dict, *, roo
                              log=print, progress: bool = False, logger=None) -> dict:
     """The learner's feature model (encoders, generators, their critics) pre-trained as the D3IL
     code does, from the cache when a model with the same manifest is there, else trained,
-    checkpointed every ``d3il.pretrain_check_every`` steps (a killed pre-training continues
-    where it stopped, RNG state included) and stored with its manifest last. Returns the
+    checkpointed every :data:`PRETRAIN_SAVE_EVERY` steps and at each check (a killed pre-training
+    continues from its last checkpoint, RNG state included, to the same model) and stored with its manifest last. Returns the
     manifest (with ``wall_time_s`` and the probe checks). ``datasets``: ``B^SE, B^SR, B^TR`` of
     seed ``d3il.pretrain_seed`` and, for the probe only (never trained on), ``target_expert``
     when the target has a shipped expert. The RNGs are left as they were. A pre-training shows a
@@ -288,11 +290,13 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
                 torch.manual_seed(d.pretrain_seed + step)
                 check = {"step": step, **learner.probe_separation(datasets, seed=d.pretrain_seed + step)}
             checks.append(check)
-            wall = time.time() - t0
             (path / "pretrain.json").write_text(json.dumps({"manifest": expect, "checks": checks}, indent=2))
+        if checking or step % PRETRAIN_SAVE_EVERY == 0:
+            wall = time.time() - t0
             atomic_save({"models": learner.feature_model_state(), "opts": learner.feature_optimizer_state(),
                          "step": step, "wall": wall, "checks": json.dumps(checks), "generator": g.get_state(),
                          "rng": torch.get_rng_state(), "expect": json.dumps(expect, sort_keys=True)}, partial)
+        if checking:
             target = check.get("probe_d_target_expert")
             rate = (time.time() - last) / max(step - last_step, 1)
             if logger is not None:
