@@ -248,6 +248,8 @@ def test_config_values_are_checked():
         _learner(reward_form="gail")
     with pytest.raises(ValueError, match="d3il.feature_batch_size"):
         _learner(feature_batch_size=0)
+    with pytest.raises(ValueError, match="d3il.pretrain_from.*only d3il.schedule=pretrain"):
+        _learner(schedule="joint", pretrain_from="partial.pt")
 
 
 def test_reward_form_sets_the_saturation_range():
@@ -472,6 +474,61 @@ def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir, mo
     assert all(torch.equal(want[k], got[k]) for k in want)
     assert manifest["checks"] == whole_manifest["checks"]
     assert [c["step"] for c in manifest["checks"]] == list(range(check_every, 5, check_every))
+
+
+def test_a_shorter_pretraining_starts_from_a_longer_ones_checkpoint(tmp_path, data_dir):
+    """``d3il.pretrain_from``: a 2-step pre-training started from a 4-step one's 2-step checkpoint
+    is finished at once, with the model and checks of one trained from step 0; a checkpoint of
+    other settings, or past ``feature_steps``, is refused by name."""
+    import shutil
+
+    from torchrl_diffil.trainers.imitation import run_image_size, static_dataset_loader
+    from torchrl_diffil.trainers.learners.d3il import pretrained_feature_model
+
+    def learner(cfg):
+        torch.manual_seed(0)
+        return D3ILLearner(cfg, run_image_size(cfg), torch.device("cpu"))
+    short = _pretrain_cfg(tmp_path, data_dir, "short", feature_steps=2)
+    datasets = static_dataset_loader(short)(0, BUFFER_NAMES[:3])
+    fresh = learner(short)
+    fresh_manifest = pretrained_feature_model(fresh, short, datasets, root=tmp_path / "fresh", log=lambda line: None)
+
+    long = _pretrain_cfg(tmp_path, data_dir, "long", feature_steps=4)
+    killed, calls = learner(long), []
+    step = killed.feature_step
+
+    def dies_at_the_third(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return step(*args, **kwargs)
+    killed.feature_step = dies_at_the_third
+    with pytest.raises(KeyboardInterrupt):
+        pretrained_feature_model(killed, long, datasets, root=tmp_path / "long", log=lambda line: None)
+    (checkpoint,) = (tmp_path / "long").glob("d3il_pretrained/*/partial.pt")
+    copy = tmp_path / "step2.pt"
+    shutil.copy(checkpoint, copy)
+
+    started = _pretrain_cfg(tmp_path, data_dir, "started", feature_steps=2, pretrain_from=str(copy))
+    logs, got = [], learner(started)
+    manifest = pretrained_feature_model(got, started, datasets, root=tmp_path / "started", log=logs.append)
+    assert f"d3il: pre-training continues at step 2 (started from {copy})" in logs
+    want, have = fresh.feature_model_state(), got.feature_model_state()
+    assert all(torch.equal(want[k], have[k]) for k in want)
+    assert manifest["checks"] == fresh_manifest["checks"] and manifest["continued_from_step"] == 2
+    # the entry is the 2-step pre-training's: found by a run without pretrain_from
+    assert pretrained_feature_model(learner(short), short, datasets, root=tmp_path / "started",
+                                    log=lambda line: None)["continued_from"] == str(copy)
+
+    other = _pretrain_cfg(tmp_path, data_dir, "other", feature_steps=2, feature_lr=1e-3, pretrain_from=str(copy))
+    with pytest.raises(ValueError, match=r"differs on settings\.feature_lr \(only d3il\.feature_steps may differ\)"):
+        pretrained_feature_model(learner(other), other, datasets, root=tmp_path / "other", log=lambda line: None)
+    early = _pretrain_cfg(tmp_path, data_dir, "early", feature_steps=1, pretrain_from=str(copy))
+    with pytest.raises(ValueError, match="taken at step 2, past d3il.feature_steps=1"):
+        pretrained_feature_model(learner(early), early, datasets, root=tmp_path / "early", log=lambda line: None)
+    missing = _pretrain_cfg(tmp_path, data_dir, "missing", feature_steps=2, pretrain_from=str(tmp_path / "nope.pt"))
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        pretrained_feature_model(learner(missing), missing, datasets, root=tmp_path / "missing", log=lambda line: None)
 
 
 def test_the_pretrained_model_is_the_same_whichever_seeds_job_trains_it(tmp_path, data_dir):

@@ -78,6 +78,7 @@ class D3ILConfig:
     pretrain_seed: int = 0  # pretrain schedule: the datasets' seed and RNG of the shared pre-training
     pretrain_check_every: int = 5_000  # pretrain schedule: feature steps between separation checks
     pretrain_probe_steps: int = 200  # pretrain schedule: steps of the probe discriminator at each check
+    pretrain_from: str | None = None  # pretrain schedule: another pre-training's checkpoint to start from (_continued_from)
     # networks
     networks: str = "original"  # original (the code's CNNs) | shared (the DIFF-IL per-frame CNNs)
     domain_dim: int = 8  # run_d3il.py make_encoder_d: Dense(8)
@@ -115,6 +116,8 @@ def _check(cfg: D3ILConfig) -> None:
             fail(key, "must be positive")
     if cfg.schedule not in SCHEDULES:
         fail("schedule", f"valid: {', '.join(SCHEDULES)}")
+    if cfg.pretrain_from is not None and cfg.schedule != "pretrain":
+        fail("pretrain_from", "only d3il.schedule=pretrain pre-trains (the joint schedule has no checkpoint to start from)")
     if cfg.networks not in NETWORKS:
         fail("networks", f"valid: {', '.join(NETWORKS)}")
     if cfg.feature_steps < 0:
@@ -195,8 +198,10 @@ def pretrained_feature_model(learner: "D3ILLearner", cfg, datasets: dict, *, roo
     """The learner's feature model (encoders, generators, their critics) pre-trained as the D3IL
     code does, from the cache when a model with the same manifest is there, else trained,
     checkpointed every :data:`PRETRAIN_SAVE_EVERY` steps and at each check (a killed pre-training
-    continues from its last checkpoint, RNG state included, to the same model) and stored with its manifest last. Returns the
-    manifest (with ``wall_time_s`` and the probe checks). ``datasets``: ``B^SE, B^SR, B^TR`` of
+    continues from its last checkpoint, RNG state included, to the same model; with
+    ``d3il.pretrain_from`` it starts from another pre-training's checkpoint,
+    :func:`_continued_from`) and stored with its manifest last. Returns the manifest (with
+    ``wall_time_s``, the steps' time wherever they ran, and the probe checks). ``datasets``: ``B^SE, B^SR, B^TR`` of
     seed ``d3il.pretrain_seed`` and, for the probe only (never trained on), ``target_expert``
     when the target has a shipped expert. The RNGs are left as they were. A pre-training shows a
     tqdm bar (``progress``) or else a line every :data:`PRETRAIN_LINE_EVERY` steps, and gives
@@ -251,6 +256,35 @@ def _initial_feature_model(learner: "D3ILLearner", cfg) -> dict:
     return {k: v for k, v in models.state_dict().items() if not k.startswith("reward_discriminator.")}
 
 
+def _flat(manifest: dict) -> dict:
+    return {**{k: v for k, v in manifest.items() if k != "settings"},
+            **{f"settings.{k}": v for k, v in manifest.get("settings", {}).items()}}
+
+
+def _continued_from(source: str | Path, expect: dict) -> dict:
+    """The checkpoint (a ``partial.pt``, or a copy of one) of another pre-training that
+    ``d3il.pretrain_from`` names, checked to be one this pre-training may start from: its manifest
+    is this one's but for ``feature_steps``, and it was taken at a step no later than this one's
+    ``feature_steps``. Its model at that step is this pre-training's at that step, since nothing a
+    step does depends on the total (so a 20K pre-training can start from a 50K one's 20K
+    checkpoint and is then finished, with the same model and checks as one trained from step 0)."""
+    source = Path(source)
+    if not source.is_file():
+        raise FileNotFoundError(f"d3il.pretrain_from={str(source)!r}: no such file")
+    state = safe_load(source)
+    if not isinstance(state, dict) or not {"expect", "step", "models", "opts"} <= set(state):
+        raise ValueError(f"d3il.pretrain_from={str(source)!r} is not a D3IL pre-training checkpoint (a partial.pt)")
+    theirs, ours = _flat(json.loads(state["expect"])), _flat(expect)
+    bad = sorted(k for k in set(theirs) | set(ours) if k != "settings.feature_steps" and theirs.get(k) != ours.get(k))
+    if bad:
+        raise ValueError(f"d3il.pretrain_from={str(source)!r} is a checkpoint of another pre-training: it differs on "
+                         f"{', '.join(bad)} (only d3il.feature_steps may differ)")
+    if int(state["step"]) > expect["settings"]["feature_steps"]:
+        raise ValueError(f"d3il.pretrain_from={str(source)!r} was taken at step {int(state['step'])}, past "
+                         f"d3il.feature_steps={expect['settings']['feature_steps']}")
+    return state
+
+
 def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: dict, log, progress: bool,
               logger) -> dict:
     d = cfg.d3il
@@ -259,15 +293,23 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
              for slot, name in _PRETRAIN_SLOTS.items()}
     step, wall, checks = 0, 0.0, []
     torch.manual_seed(d.pretrain_seed)
-    partial = path / "partial.pt"
+    partial, state, origin = path / "partial.pt", None, {}
     if partial.exists():
         state = safe_load(partial)
-        if state["expect"] == json.dumps(expect, sort_keys=True):
-            learner.load_feature_model(state["models"], state["opts"])
-            step, wall, checks = int(state["step"]), float(state["wall"]), json.loads(state["checks"])
-            g.set_state(state["generator"])
-            torch.set_rng_state(state["rng"])
-            log(f"d3il: pre-training continues at step {step}")
+        if state["expect"] != json.dumps(expect, sort_keys=True):
+            state = None
+        elif "continued_from" in state:
+            origin = json.loads(state["continued_from"])
+    if state is None and d.pretrain_from:
+        state = _continued_from(d.pretrain_from, expect)
+        origin = {"continued_from": str(d.pretrain_from), "continued_from_step": int(state["step"])}
+    if state is not None:
+        learner.load_feature_model(state["models"], state["opts"])
+        step, wall, checks = int(state["step"]), float(state["wall"]), json.loads(state["checks"])
+        g.set_state(state["generator"])
+        torch.set_rng_state(state["rng"])
+        log(f"d3il: pre-training continues at step {step}"
+            + (f" (started from {origin['continued_from']})" if origin else ""))
     if step == 0:
         learner.load_feature_model(_initial_feature_model(learner, cfg))
     learner.train()
@@ -295,7 +337,8 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
             wall = time.time() - t0
             atomic_save({"models": learner.feature_model_state(), "opts": learner.feature_optimizer_state(),
                          "step": step, "wall": wall, "checks": json.dumps(checks), "generator": g.get_state(),
-                         "rng": torch.get_rng_state(), "expect": json.dumps(expect, sort_keys=True)}, partial)
+                         "rng": torch.get_rng_state(), "expect": json.dumps(expect, sort_keys=True),
+                         **({"continued_from": json.dumps(origin)} if origin else {})}, partial)
         if checking:
             target = check.get("probe_d_target_expert")
             rate = (time.time() - last) / max(step - last_step, 1)
@@ -309,7 +352,7 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
                 f"translated expert {check['probe_d_translated_expert']:.3f}")
             last, last_step = time.time(), step
     bar.close()
-    return {**expect, "wall_time_s": time.time() - t0, "checks": checks}
+    return {**expect, "wall_time_s": time.time() - t0, "checks": checks, **origin}
 
 
 class D3ILLearner(ImitationLearner):
