@@ -436,6 +436,22 @@ def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings
     assert len(list((data_dir / "d3il_pretrained").glob("pend-to-cs_*"))) == 2
 
 
+def _pretrain_killed_at_the_third_step(learner, cfg, datasets, root):
+    """Runs a pre-training that is killed as its third step starts (its checkpoint of step 2 stays)."""
+    from torchrl_diffil.trainers.learners.d3il import pretrained_feature_model
+
+    calls, step = [], learner.feature_step
+
+    def dies_at_the_third(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return step(*args, **kwargs)
+    learner.feature_step = dies_at_the_third
+    with pytest.raises(KeyboardInterrupt):
+        pretrained_feature_model(learner, cfg, datasets, root=root, log=lambda line: None)
+
+
 @pytest.mark.parametrize("check_every,save_every", [(2, 1_000), (4, 2)], ids=["at-a-check", "between-checks"])
 def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir, monkeypatch, check_every, save_every):
     """Killed after its first checkpoint (at a check, or between checks), the pre-training
@@ -456,17 +472,7 @@ def test_a_killed_pretraining_continues_to_the_same_model(tmp_path, data_dir, mo
     whole = learner()
     whole_manifest = pretrained_feature_model(whole, cfg, datasets, root=tmp_path / "whole", log=lambda line: None)
 
-    killed, calls = learner(), []
-    step = killed.feature_step
-
-    def dies_at_the_third(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return step(*args, **kwargs)
-    killed.feature_step = dies_at_the_third
-    with pytest.raises(KeyboardInterrupt):
-        pretrained_feature_model(killed, cfg, datasets, root=tmp_path / "killed", log=lambda line: None)
+    _pretrain_killed_at_the_third_step(learner(), cfg, datasets, tmp_path / "killed")
     logs, resumed = [], learner()
     manifest = pretrained_feature_model(resumed, cfg, datasets, root=tmp_path / "killed", log=logs.append)
     assert "d3il: pre-training continues at step 2" in logs
@@ -494,17 +500,7 @@ def test_a_shorter_pretraining_starts_from_a_longer_ones_checkpoint(tmp_path, da
     fresh_manifest = pretrained_feature_model(fresh, short, datasets, root=tmp_path / "fresh", log=lambda line: None)
 
     long = _pretrain_cfg(tmp_path, data_dir, "long", feature_steps=4)
-    killed, calls = learner(long), []
-    step = killed.feature_step
-
-    def dies_at_the_third(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return step(*args, **kwargs)
-    killed.feature_step = dies_at_the_third
-    with pytest.raises(KeyboardInterrupt):
-        pretrained_feature_model(killed, long, datasets, root=tmp_path / "long", log=lambda line: None)
+    _pretrain_killed_at_the_third_step(learner(long), long, datasets, tmp_path / "long")
     (checkpoint,) = (tmp_path / "long").glob("d3il_pretrained/*/partial.pt")
     copy = tmp_path / "step2.pt"
     shutil.copy(checkpoint, copy)
