@@ -393,14 +393,17 @@ def test_pretraining_is_cached_shared_by_seeds_frozen_and_rejected_when_settings
     out = capsys.readouterr().out
     assert "pre-training step 1/3" in out and "h left" in out  # the progress line (no bar: progress=false)
     assert "pre-training step 2/3" in out and "pre-training step 3/3" in out and out.count("h left") == 1
-    for key in ("probe_d_target_expert", "probe_d_target_random", "probe_d_translated_expert", "s_per_step"):
+    for key in ("probe_d_target_expert", "probe_d_target_random", "probe_d_translated_expert",
+                "probe_d_translated_random", "s_per_step"):
         assert {(f"d3il_pretrain/{key}", 2), (f"d3il_pretrain/{key}", 3)} <= set(scalars.logged), key
     [cache] = list((data_dir / "d3il_pretrained").glob("pend-to-cs_*"))
     manifest = json.loads((cache / "manifest.json").read_text())
     assert manifest["settings"]["feature_steps"] == 3 and not (cache / "partial.pt").exists()
     checks = json.loads((cache / "pretrain.json").read_text())["checks"]
     assert [c["step"] for c in checks] == [2, 3]
-    assert all(0 <= c[k] <= 1 for c in checks for k in ("probe_d_target_expert", "probe_d_target_random"))
+    assert all(0 <= c[k] <= 1 for c in checks for k in ("probe_d_target_expert", "probe_d_target_random",
+                                                           "probe_d_translated_random"))
+    assert ", translated random " in out
     pretrained = _feature_state(first.learner)
     actor_at_start = {k: v.clone() for k, v in first.sac.actor.state_dict().items()}
     reward_at_start = {k: v.clone() for k, v in first.learner.models.reward_discriminator.state_dict().items()}

@@ -56,7 +56,7 @@ from ..seeds import stream_seed
 from .base import ImitationLearner, LossCheck, StaticDatasets, step_optimizers
 
 __all__ = ["D3ILConfig", "D3ILLearner", "SCHEDULES", "build_d3il", "d3il_reward_transform", "pretrained_feature_model",
-           "PRETRAIN_KEYS"]
+           "pretraining_datasets", "pretrain_check", "load_pretraining_checkpoint", "PRETRAIN_KEYS"]
 
 #: ``d3il.schedule``: the code's pre-train-then-freeze, or everything from the first epoch
 SCHEDULES = ("pretrain", "joint")
@@ -245,6 +245,23 @@ def pretrained_feature_model(learner: "D3ILLearner", cfg, datasets: dict, *, roo
         return manifest
 
 
+def pretraining_datasets(cfg, static_datasets: StaticDatasets) -> dict:
+    """What the shared pre-training reads: ``B^SE, B^SR, B^TR`` of seed ``d3il.pretrain_seed`` and,
+    for its probe only (never trained on), ``target_expert`` when the target has a shipped
+    expert. Building a missing one draws from the global RNG."""
+    d = cfg.d3il
+    datasets = static_datasets(d.pretrain_seed, ("source_expert", "source_random", "target_random"))
+    try:
+        expert_info(cfg.scenario.target)
+    except FileNotFoundError:  # e.g. acrobot: the probe then sets translated expert against B^TR only
+        warnings.warn(f"no expert shipped for the target {cfg.scenario.target!r}: the pre-training "
+                      "probe cannot score the target expert's own sequences", stacklevel=2)
+    else:
+        datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),
+                                        size=max(cfg.budget.health_expert_steps, _PROBE_ROWS)))
+    return datasets
+
+
 def _initial_feature_model(learner: "D3ILLearner", cfg) -> dict:
     """The feature model's weights as the run of seed ``d3il.pretrain_seed`` starts them (a run
     seeds torch with its ``global`` stream, then builds its networks:
@@ -256,12 +273,31 @@ def _initial_feature_model(learner: "D3ILLearner", cfg) -> dict:
     return {k: v for k, v in models.state_dict().items() if not k.startswith("reward_discriminator.")}
 
 
+def pretrain_check(learner: "D3ILLearner", cfg, datasets: dict, step: int) -> dict:
+    """The pre-training's check at ``step`` (``pretrain.json``'s rows): :meth:`D3ILLearner.probe_separation`
+    on the current features, from streams of its own (how often it runs does not change the
+    model; the same model and step give the same values)."""
+    seed = cfg.d3il.pretrain_seed + step
+    with torch.random.fork_rng(devices=_rng_devices(learner.device)):
+        torch.manual_seed(seed)
+        return {"step": step, **learner.probe_separation(datasets, seed=seed)}
+
+
+def load_pretraining_checkpoint(learner: "D3ILLearner", cfg, datasets: dict, checkpoint: str | Path) -> tuple:
+    """Loads into ``learner`` the feature model of a pre-training checkpoint (a ``partial.pt`` or
+    a copy of one) of ``cfg``'s pre-training, or of one that differs only in ``feature_steps``
+    (:func:`_continued_from`); returns its step and the checks it had stored."""
+    state = _continued_from(checkpoint, _pretrain_manifest(learner, cfg, datasets), limit=False)
+    learner.load_feature_model(state["models"])
+    return int(state["step"]), json.loads(state["checks"])
+
+
 def _flat(manifest: dict) -> dict:
     return {**{k: v for k, v in manifest.items() if k != "settings"},
             **{f"settings.{k}": v for k, v in manifest.get("settings", {}).items()}}
 
 
-def _continued_from(source: str | Path, expect: dict) -> dict:
+def _continued_from(source: str | Path, expect: dict, limit: bool = True) -> dict:
     """The checkpoint (a ``partial.pt``, or a copy of one) of another pre-training that
     ``d3il.pretrain_from`` names, checked to be one this pre-training may start from: its manifest
     is this one's but for ``feature_steps``, and it was taken at a step no later than this one's
@@ -279,7 +315,7 @@ def _continued_from(source: str | Path, expect: dict) -> dict:
     if bad:
         raise ValueError(f"d3il.pretrain_from={str(source)!r} is a checkpoint of another pre-training: it differs on "
                          f"{', '.join(bad)} (only d3il.feature_steps may differ)")
-    if int(state["step"]) > expect["settings"]["feature_steps"]:
+    if limit and int(state["step"]) > expect["settings"]["feature_steps"]:
         raise ValueError(f"d3il.pretrain_from={str(source)!r} was taken at step {int(state['step'])}, past "
                          f"d3il.feature_steps={expect['settings']['feature_steps']}")
     return state
@@ -327,10 +363,7 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
             log(f"d3il pre-training step {step}/{d.feature_steps} ({rate:.2f} s/step, "
                 f"{rate * (d.feature_steps - step) / 3600:.1f} h left)")
         if checking:
-            # the probe draws from its own streams: how often it runs does not change the model
-            with torch.random.fork_rng(devices=_rng_devices(learner.device)):
-                torch.manual_seed(d.pretrain_seed + step)
-                check = {"step": step, **learner.probe_separation(datasets, seed=d.pretrain_seed + step)}
+            check = pretrain_check(learner, cfg, datasets, step)
             checks.append(check)
             (path / "pretrain.json").write_text(json.dumps({"manifest": expect, "checks": checks}, indent=2))
         if checking or step % PRETRAIN_SAVE_EVERY == 0:
@@ -349,7 +382,9 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
             log(
                 f"d3il pre-training step {step}/{d.feature_steps} ({rate:.2f} s/step): probe D target expert "
                 f"{'-' if target is None else f'{target:.3f}'}, B^TR {check['probe_d_target_random']:.3f}, "
-                f"translated expert {check['probe_d_translated_expert']:.3f}")
+                f"translated expert {check['probe_d_translated_expert']:.3f}"
+                + (f", translated random {check['probe_d_translated_random']:.3f}"
+                   if "probe_d_translated_random" in check else ""))
             last, last_step = time.time(), step
     bar.close()
     return {**expect, "wall_time_s": time.time() - t0, "checks": checks, **origin}
@@ -403,15 +438,7 @@ class D3ILLearner(ImitationLearner):
         threads = torch.get_num_threads()
         with torch.random.fork_rng(devices=_rng_devices(self.device)):
             torch.set_num_threads(self.cfg.threads_model)
-            datasets = static_datasets(d.pretrain_seed, ("source_expert", "source_random", "target_random"))
-            try:
-                expert_info(self.cfg.scenario.target)
-            except FileNotFoundError:  # e.g. acrobot: the probe then sets translated expert against B^TR only
-                warnings.warn(f"no expert shipped for the target {self.cfg.scenario.target!r}: the pre-training "
-                              "probe cannot score the target expert's own sequences", stacklevel=2)
-            else:
-                datasets.update(static_datasets(d.pretrain_seed, ("target_expert",),  # the probe's; never trained on
-                                                size=max(self.cfg.budget.health_expert_steps, _PROBE_ROWS)))
+            datasets = pretraining_datasets(self.cfg, static_datasets)
             manifest = pretrained_feature_model(self, self.cfg, datasets, progress=self.cfg.progress, logger=logger)
         # frozen from here: the feature optimizers never step again, and a run that trained the
         # model itself must checkpoint as one that found it cached (the cache keeps no optimizer)
@@ -462,12 +489,15 @@ class D3ILLearner(ImitationLearner):
         """Does the feature model separate the target expert from ``B^TR`` yet? A fresh reward
         discriminator (the run's architecture) fitted for ``d3il.pretrain_probe_steps`` BCE steps
         (without phase 2's gradient penalty) on translated expert against ``B^TR`` features, then
-        its mean ``D`` on translated expert sequences, on ``B^TR`` and, when ``datasets`` has it,
-        on the target task's own expert sequences (``target_expert``, never trained on). Its
-        draws come from a generator seeded with ``seed``."""
+        its mean ``D`` on translated expert sequences, on ``B^TR`` and, when ``datasets`` has them,
+        on the target task's own expert sequences (``target_expert``, never trained on) and on
+        translated source *random* sequences (``source_random`` through the same translation,
+        never an expert row: a ``D`` as high as the translated expert's says ``D`` reads
+        "translated", not "expert"; drawn last, so the other values are those of a probe without
+        it). Its draws come from a generator seeded with ``seed``."""
         g = torch.Generator().manual_seed(seed)
         views = {n: frame_replay_buffer(datasets[n], keys=("pixels_seq",), generator=g)
-                 for n in ("source_expert", "target_random", "target_expert") if n in datasets}
+                 for n in ("source_expert", "source_random", "target_random", "target_expert") if n in datasets}
         probe = MLPHead(self.models.behaviour_dim, REWARD_DISCRIMINATOR_HIDDEN).to(self.device)
         opt = adam(probe.parameters(), 1e-3)
         enc = self.models.behaviour_encoder("target")
@@ -475,8 +505,8 @@ class D3ILLearner(ImitationLearner):
         def draw(name):
             return views[name].sample(_PROBE_ROWS)["pixels_seq"].to(self.device)
 
-        def features():  # the phase-2 discriminator's inputs, as reward_features builds them
-            se, tr = draw("source_expert"), draw("target_random")
+        def features(source="source_expert"):  # the phase-2 discriminator's inputs, as reward_features builds them
+            se, tr = draw(source), draw("target_random")
             batch = TensorDict({"source_expert": {"pixels_seq": se}, "target_random": {"pixels_seq": tr},
                                 "target_learner": {"pixels_seq": tr}}, batch_size=[])
             with torch.no_grad(), self.autocast():
@@ -497,6 +527,8 @@ class D3ILLearner(ImitationLearner):
                 if "target_expert" in views:
                     with self.autocast():
                         groups.append(("probe_d_target_expert", enc(draw("target_expert")).flatten(1)))
+                if "source_random" in views:
+                    groups.append(("probe_d_translated_random", features("source_random")[0]))
                 out = {k: float(torch.sigmoid(probe(z.float())).mean()) for k, z in groups}
         finally:
             self.models.train(was)
