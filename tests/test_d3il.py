@@ -279,13 +279,25 @@ def test_one_epoch_of_the_trainer(tmp_path, data_dir):
     assert summary["epochs_done"] == 1
 
 
+def _benchmark(name, monkeypatch):
+    """The module of ``benchmarks/<name>.py``, loaded without changing this process's settings."""
+    import importlib.util
+    from pathlib import Path
+
+    monkeypatch.setattr("torchrl_diffil.runtime.use_recipe_defaults", lambda: None)  # keep this process as it is
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"{name}_bench", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def test_the_reward_inputs_check_scores_each_group_and_refuses_other_methods(tmp_path, data_dir, monkeypatch):
     """benchmarks/d3il_reward_inputs.py on a one-epoch run: a mean D in [0, 1] for each of the
     five groups (translated source expert and random, target expert, random and learner)."""
-    import importlib.util
     import json
     from dataclasses import asdict
-    from pathlib import Path
 
     import yaml
     from _recipe import build, train
@@ -293,12 +305,7 @@ def test_the_reward_inputs_check_scores_each_group_and_refuses_other_methods(tmp
     run = tmp_path / "run"
     train(build(tiny_config(run, data_dir, "d3il", d3il=D3ILConfig(schedule="joint", feature_steps=1,
                                                                    feature_batch_size=4))))
-    monkeypatch.setattr("torchrl_diffil.runtime.use_recipe_defaults", lambda: None)  # keep this process as it is
-    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "d3il_reward_inputs.py"
-    spec = importlib.util.spec_from_file_location("d3il_reward_inputs_bench", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _benchmark("d3il_reward_inputs", monkeypatch)
     out = tmp_path / "inputs.json"
     mod.main([str(run), "--name", "t", "--rows", "4", "--out", str(out)])
     d = json.loads(out.read_text())["mean_D"]
@@ -528,6 +535,35 @@ def test_a_shorter_pretraining_starts_from_a_longer_ones_checkpoint(tmp_path, da
     missing = _pretrain_cfg(tmp_path, data_dir, "missing", feature_steps=2, pretrain_from=str(tmp_path / "nope.pt"))
     with pytest.raises(FileNotFoundError, match="no such file"):
         pretrained_feature_model(learner(missing), missing, datasets, root=tmp_path / "missing", log=lambda line: None)
+
+
+def test_the_pretrain_probe_script_reproduces_a_checkpoints_stored_check(tmp_path, data_dir, monkeypatch):
+    """benchmarks/d3il_pretrain_probe.py on a killed pre-training's checkpoint: the check at its
+    step again, equal to the one the pre-training stored, with the translated random group."""
+    import json
+    from dataclasses import asdict
+    from pathlib import Path
+
+    import yaml
+
+    from torchrl_diffil.trainers.imitation import run_image_size, static_dataset_loader
+    from torchrl_diffil.trainers.learners.d3il import pretraining_datasets
+
+    cfg = _pretrain_cfg(tmp_path, data_dir, "probe", feature_steps=4)
+    run = Path(cfg.out_dir)
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text(yaml.safe_dump(asdict(cfg), sort_keys=False))
+    datasets = pretraining_datasets(cfg, static_dataset_loader(cfg))  # with the probe's target expert, as a run
+    torch.manual_seed(0)
+    _pretrain_killed_at_the_third_step(D3ILLearner(cfg, run_image_size(cfg), torch.device("cpu")), cfg, datasets,
+                                       tmp_path / "cache")
+    (checkpoint,) = (tmp_path / "cache").glob("d3il_pretrained/*/partial.pt")
+    mod = _benchmark("d3il_pretrain_probe", monkeypatch)
+    out = tmp_path / "probe.json"
+    (row,) = mod.main([str(run), str(checkpoint), "--name", "t", "--out", str(out)])["checks"]
+    assert row["step"] == 2 and row["reproduces_stored"] is True
+    assert 0 <= row["probe_d_translated_random"] <= 1
+    assert json.loads(out.read_text())["checks"] == [row]
 
 
 def test_the_pretrained_model_is_the_same_whichever_seeds_job_trains_it(tmp_path, data_dir):
