@@ -14,7 +14,8 @@ did (``reproduces_stored``).
         runs/d3il_snapshots/pend-to-cs_669611c7513b/step*.pt --name pend-to-cs
 
 The run directory gives the config (any D3IL run of the scenario on the pre-training's
-settings). Writes ``benchmarks/results/study/d3il_pretrain_probe_<name>.json``.
+settings). Writes ``benchmarks/results/study/d3il_pretrain_probe_<name>.json``, keeping the rows
+it already has of the scenario's steps not probed this time.
 """
 from __future__ import annotations
 
@@ -62,10 +63,14 @@ def main(argv=None) -> dict:
         same = None if before is None else all(before[k] == check.get(k) for k in before)
         rows.append({**check, "reproduces_stored": same, "seconds": round(time.time() - t0, 1)})
         print(json.dumps(rows[-1]), flush=True)
+    out = Path(a.out) if a.out else ROOT / "benchmarks" / "results" / "study" / f"d3il_pretrain_probe_{a.name}.json"
+    if out.exists():  # keep the rows of the steps not probed this time
+        old = json.loads(out.read_text())
+        if (old.get("scenario"), old.get("pretrain_seed")) == (cfg.scenario.id, cfg.d3il.pretrain_seed):
+            rows += [r for r in old["checks"] if r["step"] not in {x["step"] for x in rows}]
     rows.sort(key=lambda r: r["step"])
     result = {"run_dir": a.run_dir, "scenario": cfg.scenario.id, "pretrain_seed": cfg.d3il.pretrain_seed,
               "bf16": bool(learner.bf16), "checks": rows}
-    out = Path(a.out) if a.out else ROOT / "benchmarks" / "results" / "study" / f"d3il_pretrain_probe_{a.name}.json"
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")
     return result

@@ -564,6 +564,11 @@ def test_the_pretrain_probe_script_reproduces_a_checkpoints_stored_check(tmp_pat
     assert row["step"] == 2 and row["reproduces_stored"] is True
     assert 0 <= row["probe_d_translated_random"] <= 1
     assert json.loads(out.read_text())["checks"] == [row]
+    other = json.loads(out.read_text())
+    other["checks"].append({**row, "step": 4})  # a row of a step not probed again is kept, a probed one replaced
+    out.write_text(json.dumps(other))
+    mod.main([str(run), str(checkpoint), "--name", "t", "--out", str(out)])
+    assert [r["step"] for r in json.loads(out.read_text())["checks"]] == [2, 4]
 
 
 def test_the_pretrained_model_is_the_same_whichever_seeds_job_trains_it(tmp_path, data_dir):
