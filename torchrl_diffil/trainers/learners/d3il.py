@@ -350,6 +350,12 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
         learner.load_feature_model(_initial_feature_model(learner, cfg))
     learner.train()
     t0, last, last_step = time.time() - wall, time.time(), step
+
+    def save():  # the whole state a killed pre-training continues from
+        atomic_save({"models": learner.feature_model_state(), "opts": learner.feature_optimizer_state(),
+                     "step": step, "wall": time.time() - t0, "checks": json.dumps(checks), "generator": g.get_state(),
+                     "rng": torch.get_rng_state(), "expect": json.dumps(expect, sort_keys=True),
+                     **({"continued_from": json.dumps(origin)} if origin else {})}, partial)
     bar = tqdm(total=d.feature_steps, initial=step, disable=not progress, desc=f"D3IL pre-training {cfg.scenario.id}")
     while step < d.feature_steps:
         batch = TensorDict({slot: views[slot].sample(d.feature_batch_size).to(learner.device) for slot in views},
@@ -362,17 +368,13 @@ def _pretrain(learner: "D3ILLearner", cfg, datasets: dict, path: Path, expect: d
             rate = (time.time() - last) / max(step - last_step, 1)
             log(f"d3il pre-training step {step}/{d.feature_steps} ({rate:.2f} s/step, "
                 f"{rate * (d.feature_steps - step) / 3600:.1f} h left)")
+        if not checking and step % PRETRAIN_SAVE_EVERY == 0:
+            save()
         if checking:
             check = pretrain_check(learner, cfg, datasets, step)
             checks.append(check)
             (path / "pretrain.json").write_text(json.dumps({"manifest": expect, "checks": checks}, indent=2))
-        if checking or step % PRETRAIN_SAVE_EVERY == 0:
-            wall = time.time() - t0
-            atomic_save({"models": learner.feature_model_state(), "opts": learner.feature_optimizer_state(),
-                         "step": step, "wall": wall, "checks": json.dumps(checks), "generator": g.get_state(),
-                         "rng": torch.get_rng_state(), "expect": json.dumps(expect, sort_keys=True),
-                         **({"continued_from": json.dumps(origin)} if origin else {})}, partial)
-        if checking:
+            save()
             target = check.get("probe_d_target_expert")
             rate = (time.time() - last) / max(step - last_step, 1)
             if logger is not None:
